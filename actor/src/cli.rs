@@ -1,0 +1,164 @@
+//! Command line of the `actor` binary: `run` (one actor of a training run) and `eval`
+//! (episodes of a checkpoint, a random or the zero policy, without a learner).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use common::config::{Overrides, RunConfig};
+use common::policy::PolicyCheckpoint;
+
+use crate::run::{ActorArgs, ActorExit, EvalPolicy, evaluate, run};
+
+/// dtppo actor: steps an environment and streams rollouts to the learner.
+#[derive(Debug, Parser)]
+#[command(name = "actor", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Be one actor of a run (normally launched by the learner).
+    Run(RunArgs),
+    /// Evaluate a policy for some episodes and print the returns.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// Run folder holding `config.toml`.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Run id (shared-memory prefix) [default: the run folder's name].
+    #[arg(long)]
+    run_id: Option<String>,
+    /// This actor's id (0-based).
+    #[arg(long)]
+    actor_id: usize,
+    /// Seconds without new weights before giving up.
+    #[arg(long, default_value_t = 120.0)]
+    learner_timeout_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PolicyKind {
+    /// The checkpoint's mean action.
+    Mean,
+    /// Sampled from the checkpoint's Gaussian, as in training.
+    Sample,
+    /// Uniform random actions in [-1, 1].
+    Random,
+    /// Zero action.
+    Zero,
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// Config file.
+    #[arg(long, default_value = "configs/reacher.toml")]
+    config: PathBuf,
+    /// Config overrides `key=value`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Checkpoint (`runs/<id>/checkpoint.json`) for --policy mean|sample.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Which policy to run.
+    #[arg(long, value_enum, default_value = "mean")]
+    policy: PolicyKind,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Seed of the episodes.
+    #[arg(long, default_value_t = 12345)]
+    seed: u64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Parses flags, sets up logging and runs the chosen command.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match dispatch(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Cmd::Run(a) => {
+            let run_id = match a.run_id {
+                Some(id) => id,
+                None => a
+                    .run_dir
+                    .file_name()
+                    .and_then(|n| n.to_str())
+                    .context("run folder has no name; pass --run-id")?
+                    .to_owned(),
+            };
+            let args = ActorArgs {
+                run_dir: a.run_dir,
+                run_id,
+                actor_id: a.actor_id,
+                learner_timeout: Duration::from_secs_f64(a.learner_timeout_s.max(0.1)),
+            };
+            match run(&args)? {
+                ActorExit::Stopped => Ok(ExitCode::SUCCESS),
+                ActorExit::Interrupted => Ok(ExitCode::from(130)),
+            }
+        }
+        Cmd::Eval(a) => {
+            let mut o = Overrides::default();
+            for s in &a.set {
+                o.set_raw(s)?;
+            }
+            let r = RunConfig::load(&a.config, &o)?.resolve()?;
+            let load = || -> anyhow::Result<common::policy::FlatPolicy> {
+                let path = a.checkpoint.as_ref().context("--policy mean|sample needs --checkpoint")?;
+                let ck = PolicyCheckpoint::read(path).with_context(|| format!("reading {}", path.display()))?;
+                anyhow::ensure!(
+                    ck.obs_dim == r.obs_dim && ck.act_dim == r.act_dim,
+                    "checkpoint sizes obs {} act {} do not match task {} (obs {} act {})",
+                    ck.obs_dim,
+                    ck.act_dim,
+                    r.config.task.name(),
+                    r.obs_dim,
+                    r.act_dim
+                );
+                ck.flat_policy().context("checkpoint weights do not fit its sizes")
+            };
+            let policy = match a.policy {
+                PolicyKind::Mean => EvalPolicy::Deterministic(load()?),
+                PolicyKind::Sample => EvalPolicy::Stochastic(load()?),
+                PolicyKind::Random => EvalPolicy::Random,
+                PolicyKind::Zero => EvalPolicy::Zero,
+            };
+            let returns = evaluate(&r, policy, a.episodes, a.seed)?;
+            let n = returns.len() as f64;
+            let mean = returns.iter().sum::<f64>() / n;
+            let sd = (returns.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+            if a.json {
+                println!(
+                    "{}",
+                    serde_json::json!({"policy": format!("{:?}", a.policy).to_lowercase(), "episodes": returns.len(), "mean_return": mean, "std_return": sd, "returns": returns})
+                );
+            } else {
+                println!("{:?} policy: mean return {mean:.2} ± {sd:.2} over {} episodes", a.policy, returns.len());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

@@ -1,0 +1,4 @@
+//! `actor` binary: see [`actor::cli`].
+fn main() -> std::process::ExitCode {
+    actor::cli::main()
+}

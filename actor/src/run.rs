@@ -1,0 +1,304 @@
+//! The actor process: receives weights, collects its share of every batch with the
+//! policy in the loop and writes each transition straight into a loaned iceoryx2 sample.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use common::config::{Resolved, RunConfig, actor_seed};
+use common::policy::{FlatPolicy, MAX_ACT, PolicyShape, gaussian_log_prob};
+use common::wire::{
+    self, Capacity, FLAG_TERMINATED, FLAG_TRUNCATED, Ipc, MAX_OBS, RolloutHeader, ServiceNames, Transition,
+    WEIGHTS_FLAG_STOP, WIRE_VERSION,
+};
+use iceoryx2::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::task::{self as env, EnvError};
+use crate::rollout::Repeated;
+
+/// Where an actor process finds its run and who it is.
+#[derive(Debug, Clone)]
+pub struct ActorArgs {
+    /// The run folder holding `config.toml` (written by the learner).
+    pub run_dir: PathBuf,
+    /// Run id (service prefix); defaults to the run folder's name.
+    pub run_id: String,
+    /// 0-based actor id, below the config's `actors`.
+    pub actor_id: usize,
+    /// Give up when no new weights arrive for this long.
+    pub learner_timeout: Duration,
+}
+
+/// Why an actor stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    /// The run config could not be loaded.
+    #[error(transparent)]
+    Config(#[from] common::config::ConfigError),
+    /// An iceoryx2 service could not be opened.
+    #[error(transparent)]
+    Service(#[from] wire::ServiceError),
+    /// An iceoryx2 port operation failed.
+    #[error("iceoryx2 {what} failed: {message}")]
+    Ipc {
+        /// What was being done.
+        what: &'static str,
+        /// What iceoryx2 said.
+        message: String,
+    },
+    /// The actor id is not part of the run.
+    #[error("actor id {actor_id} is not part of this run: allowed 0..{actors}")]
+    ActorId {
+        /// Requested id.
+        actor_id: usize,
+        /// Actors in the run.
+        actors: usize,
+    },
+    /// The learner published weights of another run or layout.
+    #[error("learner's weights do not match this actor: {0}")]
+    Mismatch(String),
+    /// The environment could not be built.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// No weights for too long.
+    #[error("no new weights from the learner for {0:?}; is it running?")]
+    LearnerGone(Duration),
+}
+
+fn ipc(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> ActorError {
+    move |e| ActorError::Ipc { what, message: format!("{e:?}") }
+}
+
+/// How an actor run ended without error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActorExit {
+    /// The learner said the run is over.
+    Stopped,
+    /// SIGINT/SIGTERM.
+    Interrupted,
+}
+
+/// Loads `config.toml` from a run folder and validates it.
+pub fn load_run_config(run_dir: &Path) -> Result<Resolved, ActorError> {
+    let cfg = RunConfig::load(&run_dir.join("config.toml"), &Default::default())?;
+    Ok(cfg.resolve()?)
+}
+
+/// Samples actions from the policy: mean + σ·N(0, 1).
+pub struct Sampler {
+    policy: FlatPolicy,
+    rng: ChaCha8Rng,
+}
+
+impl Sampler {
+    /// A sampler over `policy` with its own noise stream.
+    pub fn new(policy: FlatPolicy, rng: ChaCha8Rng) -> Self {
+        Sampler { policy, rng }
+    }
+
+    /// The policy (to swap weights in place).
+    pub fn policy_mut(&mut self) -> &mut FlatPolicy {
+        &mut self.policy
+    }
+
+    /// Samples an action for `obs` into `action[..act_dim]` and returns its log-prob.
+    pub fn sample(&mut self, obs: &[f32], action: &mut [f32]) -> f32 {
+        let n = self.policy.shape().act_dim;
+        let mut mean = [0f32; MAX_ACT];
+        self.policy.mean(obs, &mut mean);
+        let log_std = self.policy.log_std();
+        for i in 0..n {
+            let z: f32 = StandardNormal.sample(&mut self.rng);
+            action[i] = mean[i] + log_std[i].exp() * z;
+        }
+        gaussian_log_prob(&action[..n], &mean[..n], log_std)
+    }
+}
+
+/// Runs one actor until the learner stops the run, a signal arrives or an error occurs.
+pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
+    let r = load_run_config(&args.run_dir)?;
+    let cfg = &r.config;
+    if args.actor_id >= cfg.actors {
+        return Err(ActorError::ActorId { actor_id: args.actor_id, actors: cfg.actors });
+    }
+    let share = r.share(args.actor_id);
+    let shape = PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
+    let seed = actor_seed(cfg.seed, args.actor_id);
+    let env_rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut noise_rng = ChaCha8Rng::seed_from_u64(seed);
+    noise_rng.set_stream(1);
+    let environment = env::make(cfg.task, cfg.physics_dt_ms as f32 / 1000.0)?;
+    let mut stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, env_rng);
+    let zeros = vec![0f32; shape.flat_len()];
+    let policy = FlatPolicy::new(shape, zeros).ok_or_else(|| ActorError::Mismatch("policy shape".into()))?;
+    let mut sampler = Sampler::new(policy, noise_rng);
+
+    let names = ServiceNames::new(&args.run_id);
+    let cap = Capacity { actors: cfg.actors };
+    let node_name = NodeName::new(&format!("dtppo-actor-{}", args.actor_id)).map_err(|e| ipc("node name")(&e))?;
+    let node = NodeBuilder::new().name(&node_name).create::<Ipc>().map_err(|e| ipc("node create")(&e))?;
+    let rollout = wire::rollout_service(&node, &names, cap)?;
+    let publisher = rollout
+        .publisher_builder()
+        .initial_max_slice_len(share)
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| ipc("rollout publisher")(&e))?;
+    let rollout_ready = wire::event_service(&node, &names.rollout_ready, cap)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| ipc("rollout notifier")(&e))?;
+    let weights = wire::weights_service(&node, &names, cap)?;
+    let weights_sub = weights.subscriber_builder().create().map_err(|e| ipc("weights subscriber")(&e))?;
+    let weights_ready = wire::event_service(&node, &names.weights_ready, cap)?
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc("weights listener")(&e))?;
+    tracing::info!(actor = args.actor_id, share, seed, "actor attached");
+
+    let mut version = 0u64;
+    let mut next_index = 0u64;
+    let mut final_obs = [0f32; MAX_OBS];
+    loop {
+        // Wait for weights newer than the ones the last share used.
+        let waited = Instant::now();
+        loop {
+            let mut newest = None;
+            while let Some(sample) = weights_sub.receive().map_err(|e| ipc("weights receive")(&e))? {
+                let h = *sample.user_header();
+                if h.wire_version != WIRE_VERSION || h.config_hash != r.config_hash {
+                    return Err(ActorError::Mismatch(format!(
+                        "wire version {} (mine {WIRE_VERSION}), config hash {:016x} (mine {:016x})",
+                        h.wire_version, h.config_hash, r.config_hash
+                    )));
+                }
+                if h.flags & WEIGHTS_FLAG_STOP != 0 {
+                    return Ok(ActorExit::Stopped);
+                }
+                if h.version > version {
+                    if !sampler.policy_mut().set_weights(sample.payload()) {
+                        return Err(ActorError::Mismatch(format!(
+                            "{} weights, expected {}",
+                            sample.payload().len(),
+                            shape.flat_len()
+                        )));
+                    }
+                    newest = Some(h.version);
+                }
+            }
+            if let Some(v) = newest {
+                version = v;
+                break;
+            }
+            if node.wait(Duration::ZERO).is_err() {
+                return Ok(ActorExit::Interrupted);
+            }
+            if waited.elapsed() > args.learner_timeout {
+                return Err(ActorError::LearnerGone(args.learner_timeout));
+            }
+            // The timeout bounds the cost of a notification sent before this listener existed.
+            weights_ready.timed_wait(|_| {}, Duration::from_millis(50)).map_err(|e| ipc("weights wait")(&e))?;
+        }
+
+        let mut sample = publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
+        let mut header = RolloutHeader {
+            wire_version: WIRE_VERSION,
+            actor_id: args.actor_id as u32,
+            config_hash: r.config_hash,
+            policy_version: version,
+            len: share as u32,
+            obs_dim: r.obs_dim as u32,
+            act_dim: r.act_dim as u32,
+            ..RolloutHeader::default()
+        };
+        for slot in sample.payload_mut().iter_mut() {
+            let mut t = Transition { index: next_index, ..Transition::default() };
+            next_index += 1;
+            t.obs[..r.obs_dim].copy_from_slice(stepper.obs());
+            t.log_prob = sampler.sample(stepper.obs(), &mut t.action);
+            let (step, end) = stepper.step(&t.action[..r.act_dim], &mut final_obs);
+            t.reward = step.reward;
+            t.physics_steps = step.physics_steps;
+            t.flags = if step.terminated { FLAG_TERMINATED } else { 0 } | if step.truncated { FLAG_TRUNCATED } else { 0 };
+            if step.truncated {
+                t.final_obs = final_obs;
+            }
+            if let Some(e) = end {
+                header.episodes += 1;
+                header.episode_return_sum += e.episode_return;
+                header.episode_length_sum += e.physics_steps;
+            }
+            slot.write(t);
+        }
+        header.bootstrap_obs[..r.obs_dim].copy_from_slice(stepper.obs());
+        *sample.user_header_mut() = header;
+        // SAFETY: the loop above wrote every element of the slice.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| ipc("rollout send")(&e))?;
+        rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
+    }
+}
+
+/// Runs an environment without the learner: a policy (or random / zero actions) for a
+/// number of episodes; returns each episode's undiscounted return.
+pub fn evaluate(
+    r: &Resolved,
+    policy: EvalPolicy,
+    episodes: usize,
+    seed: u64,
+) -> Result<Vec<f64>, ActorError> {
+    let environment = env::make(r.config.task, r.config.physics_dt_ms as f32 / 1000.0)?;
+    let mut stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, ChaCha8Rng::seed_from_u64(seed));
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(7);
+    let mut returns = Vec::with_capacity(episodes);
+    let mut action = [0f32; MAX_ACT];
+    let mut mean = [0f32; MAX_ACT];
+    let mut fin = [0f32; MAX_OBS];
+    let n = r.act_dim;
+    let mut sampler = match &policy {
+        EvalPolicy::Stochastic(p) => Some(Sampler::new(p.clone(), rng.clone())),
+        _ => None,
+    };
+    while returns.len() < episodes {
+        match &policy {
+            EvalPolicy::Zero => action[..n].fill(0.0),
+            EvalPolicy::Random => {
+                for a in &mut action[..n] {
+                    *a = rand::Rng::random_range(&mut rng, -1.0f32..=1.0);
+                }
+            }
+            EvalPolicy::Deterministic(p) => {
+                p.mean(stepper.obs(), &mut mean);
+                action[..n].copy_from_slice(&mean[..n]);
+            }
+            EvalPolicy::Stochastic(_) => {
+                if let Some(s) = sampler.as_mut() {
+                    let obs: Vec<f32> = stepper.obs().to_vec();
+                    s.sample(&obs, &mut action);
+                }
+            }
+        }
+        let (_, end) = stepper.step(&action[..n], &mut fin);
+        if let Some(e) = end {
+            returns.push(e.episode_return);
+        }
+    }
+    Ok(returns)
+}
+
+/// The policy [`evaluate`] runs.
+#[derive(Debug, Clone)]
+pub enum EvalPolicy {
+    /// Zero action every step.
+    Zero,
+    /// Uniform in [-1, 1] per dimension.
+    Random,
+    /// The policy's mean action.
+    Deterministic(FlatPolicy),
+    /// Sampled from the policy, as in training.
+    Stochastic(FlatPolicy),
+}

@@ -1,0 +1,45 @@
+//! Builds the environment of a configured task.
+
+use common::config::Task;
+
+use crate::env::{Env, PhysicsStep, reacher::Reacher};
+
+/// Why an environment could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The task has no environment in this build yet.
+    #[error("task `{0}` has no environment yet; allowed: reacher")]
+    Unsupported(&'static str),
+}
+
+/// The environment of `task` stepped at `physics_dt_s` seconds.
+pub fn make(task: Task, physics_dt_s: f32) -> Result<Box<dyn Env>, EnvError> {
+    match task {
+        Task::Reacher => Ok(Box::new(Reacher::new(physics_dt_s))),
+        Task::DoublePendulum => Err(EnvError::Unsupported(task.name())),
+    }
+}
+
+impl<E: Env + ?Sized> Env for Box<E> {
+    fn obs_dim(&self) -> usize {
+        (**self).obs_dim()
+    }
+    fn act_dim(&self) -> usize {
+        (**self).act_dim()
+    }
+    fn physics_dt(&self) -> f32 {
+        (**self).physics_dt()
+    }
+    fn reset(&mut self, rng: &mut rand_chacha::ChaCha8Rng) {
+        (**self).reset(rng)
+    }
+    fn set_action(&mut self, action: &[f32]) {
+        (**self).set_action(action)
+    }
+    fn step(&mut self) -> PhysicsStep {
+        (**self).step()
+    }
+    fn observe(&self, out: &mut [f32]) {
+        (**self).observe(out)
+    }
+}

@@ -1,0 +1,474 @@
+//! Run configuration: the TOML schema, flag overrides, validation and the single
+//! `resolve()` that derives every value the run uses.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::hparams::{self, BaseHyperParams, HyperParams, Scheme};
+use crate::wire::MAX_OBS;
+
+/// A task the actors can run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "kebab-case")]
+pub enum Task {
+    /// Planar two-link arm reaching a random target (physics step 2 ms).
+    Reacher,
+    /// Inverted double pendulum on a cart (physics step 4 ms).
+    DoublePendulum,
+}
+
+impl Task {
+    /// Every task.
+    pub const ALL: [Task; 2] = [Task::Reacher, Task::DoublePendulum];
+
+    /// The name used in configs and flags.
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Reacher => "reacher",
+            Task::DoublePendulum => "double-pendulum",
+        }
+    }
+
+    /// Observation size.
+    pub fn obs_dim(self) -> usize {
+        9
+    }
+
+    /// Action size.
+    pub fn act_dim(self) -> usize {
+        match self {
+            Task::Reacher => 2,
+            Task::DoublePendulum => 1,
+        }
+    }
+}
+
+/// What a time-limit cut-off means for the value target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "kebab-case")]
+pub enum Truncation {
+    /// Bootstrap from V(s') of the final observation (what modern libraries do).
+    Bootstrap,
+    /// Treat the cut-off as terminal, as the paper's code did.
+    Paper,
+}
+
+/// One training run's configuration, as written in `configs/*.toml`.
+///
+/// Field names are also the flag names (`--cycle-time-ms` sets `cycle_time_ms`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Task to learn.
+    pub task: Task,
+    /// Physics step in milliseconds (fixed per task: 2 Reacher, 4 double pendulum).
+    pub physics_dt_ms: f64,
+    /// Action cycle time δt in milliseconds; a whole multiple of `physics_dt_ms`.
+    pub cycle_time_ms: f64,
+    /// Reference cycle time δt0 in milliseconds at which b, m, γ, λ were tuned.
+    pub ref_cycle_time_ms: f64,
+    /// Episode time limit in seconds (does not scale with δt).
+    pub episode_s: f64,
+    /// Batch size b at δt0, in transitions (scales with δt under the dt-aware schemes).
+    pub batch_size: usize,
+    /// Minibatch size m at δt0, in transitions (scales with δt under the dt-aware schemes).
+    pub minibatch_size: usize,
+    /// Discount γ at δt0 (scheme decides how it changes with δt).
+    pub gamma: f64,
+    /// GAE λ at δt0 (scheme decides how it changes with δt).
+    pub gae_lambda: f64,
+    /// How b, m, γ, λ change with δt: default, dt-aware, dt-aware-always-exp, dt-aware-fixed-gamma.
+    pub scheme: Scheme,
+    /// PPO epochs per update (does not scale).
+    pub epochs: usize,
+    /// Adam learning rate (does not scale).
+    pub learning_rate: f64,
+    /// PPO clip ε (does not scale).
+    pub clip_coef: f64,
+    /// Value-loss coefficient (does not scale).
+    pub vf_coef: f64,
+    /// Time-limit handling: bootstrap (default) or paper (treated as terminal).
+    pub truncation: Truncation,
+    /// Number of actor processes.
+    pub actors: usize,
+    /// Training budget in physics steps (the paper: 10 M).
+    pub total_physics_steps: u64,
+    /// Seed of the run; actors derive their own seeds from it.
+    pub seed: u64,
+}
+
+/// Every key of [`RunConfig`], in declaration order.
+pub const KEYS: [&str; 18] = [
+    "task",
+    "physics_dt_ms",
+    "cycle_time_ms",
+    "ref_cycle_time_ms",
+    "episode_s",
+    "batch_size",
+    "minibatch_size",
+    "gamma",
+    "gae_lambda",
+    "scheme",
+    "epochs",
+    "learning_rate",
+    "clip_coef",
+    "vf_coef",
+    "truncation",
+    "actors",
+    "total_physics_steps",
+    "seed",
+];
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// File that was asked for.
+        path: PathBuf,
+        /// Underlying I/O error.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or did not fit the schema (unknown key, wrong type, missing field).
+    #[error("invalid config {origin}: {message}")]
+    Parse {
+        /// File name or "flags".
+        origin: String,
+        /// The parser's message, which names the key.
+        message: String,
+    },
+    /// A value is out of its allowed range.
+    #[error("invalid value for `{field}`: {value}; allowed: {allowed}")]
+    Invalid {
+        /// Config field (= flag name with `_`).
+        field: &'static str,
+        /// The value given.
+        value: String,
+        /// What would have been accepted.
+        allowed: String,
+    },
+}
+
+fn invalid(field: &'static str, value: impl fmt::Display, allowed: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { field, value: value.to_string(), allowed: allowed.into() }
+}
+
+/// Overrides given on the command line: (key, TOML value) pairs applied over the file.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides(pub Vec<(String, toml::Value)>);
+
+impl Overrides {
+    /// Adds `key = value` when `value` is `Some`.
+    pub fn set<T: Into<toml::Value>>(&mut self, key: &str, value: Option<T>) {
+        if let Some(v) = value {
+            self.0.push((key.to_owned(), v.into()));
+        }
+    }
+
+    /// Parses `key=value` (value in TOML syntax; a bare word is taken as a string).
+    pub fn set_raw(&mut self, assignment: &str) -> Result<(), ConfigError> {
+        let (key, raw) = assignment.split_once('=').ok_or_else(|| {
+            invalid("--set", assignment, "key=value with a config key, e.g. gamma=0.98")
+        })?;
+        let key = key.trim();
+        let raw = raw.trim();
+        let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+            Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_owned())),
+            Err(_) => toml::Value::String(raw.to_owned()),
+        };
+        self.0.push((key.to_owned(), value));
+        Ok(())
+    }
+}
+
+impl RunConfig {
+    /// Loads a config file and applies flag overrides (file < flags), without validation.
+    pub fn load(path: &Path, overrides: &Overrides) -> Result<RunConfig, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        Self::from_toml_str(&text, &path.display().to_string(), overrides)
+    }
+
+    /// Parses TOML text and applies overrides.
+    pub fn from_toml_str(text: &str, origin: &str, overrides: &Overrides) -> Result<RunConfig, ConfigError> {
+        let mut table: toml::Table =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { origin: origin.to_owned(), message: e.to_string() })?;
+        for (key, value) in &overrides.0 {
+            if !KEYS.contains(&key.as_str()) {
+                return Err(invalid("flag", key, format!("one of {}", KEYS.join(", "))));
+            }
+            table.insert(key.clone(), value.clone());
+        }
+        table
+            .try_into::<RunConfig>()
+            .map_err(|e| ConfigError::Parse { origin: origin.to_owned(), message: e.to_string().trim().to_owned() })
+    }
+
+    /// The config as TOML text (what `config.toml` in a run folder holds).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a RunConfig should always serialise to TOML")
+    }
+
+    /// Stable 64-bit hash of every field (FNV-1a over the canonical JSON); actors and the
+    /// learner compare it to be sure they run the same experiment.
+    pub fn hash(&self) -> u64 {
+        let json = serde_json::to_string(self).expect("a RunConfig should always serialise to JSON");
+        fnv1a(json.as_bytes())
+    }
+
+    /// Validates every field and derives the values the run uses.
+    pub fn resolve(&self) -> Result<Resolved, ConfigError> {
+        let positive = |field: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid(field, v, "a finite number > 0")) }
+        };
+        positive("physics_dt_ms", self.physics_dt_ms)?;
+        positive("cycle_time_ms", self.cycle_time_ms)?;
+        positive("ref_cycle_time_ms", self.ref_cycle_time_ms)?;
+        positive("episode_s", self.episode_s)?;
+        positive("learning_rate", self.learning_rate)?;
+        positive("clip_coef", self.clip_coef)?;
+        if !(self.vf_coef.is_finite() && self.vf_coef >= 0.0) {
+            return Err(invalid("vf_coef", self.vf_coef, "a finite number ≥ 0"));
+        }
+        if self.cycle_time_ms < self.physics_dt_ms {
+            return Err(invalid(
+                "cycle_time_ms",
+                self.cycle_time_ms,
+                format!("at least the physics step physics_dt_ms = {} ms", self.physics_dt_ms),
+            ));
+        }
+        let action_repeat = whole_ratio(self.cycle_time_ms, self.physics_dt_ms).ok_or_else(|| {
+            invalid(
+                "cycle_time_ms",
+                self.cycle_time_ms,
+                format!("a whole multiple of physics_dt_ms = {} ms", self.physics_dt_ms),
+            )
+        })?;
+        let episode_physics_steps = whole_ratio(self.episode_s * 1000.0, self.physics_dt_ms).ok_or_else(|| {
+            invalid("episode_s", self.episode_s, format!("a whole multiple of physics_dt_ms = {} ms", self.physics_dt_ms))
+        })?;
+        if self.batch_size == 0 {
+            return Err(invalid("batch_size", 0, "an integer ≥ 1"));
+        }
+        if self.minibatch_size == 0 || self.minibatch_size > self.batch_size {
+            return Err(invalid(
+                "minibatch_size",
+                self.minibatch_size,
+                format!("an integer from 1 to batch_size = {}", self.batch_size),
+            ));
+        }
+        for (field, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(invalid(field, v, "a number in (0, 1]"));
+            }
+        }
+        if self.epochs == 0 {
+            return Err(invalid("epochs", 0, "an integer ≥ 1"));
+        }
+        if self.actors == 0 || self.actors > MAX_ACTORS {
+            return Err(invalid("actors", self.actors, format!("an integer from 1 to {MAX_ACTORS}")));
+        }
+        if self.total_physics_steps == 0 {
+            return Err(invalid("total_physics_steps", 0, "an integer ≥ 1"));
+        }
+        if self.task.obs_dim() > MAX_OBS {
+            return Err(invalid("task", self.task.name(), format!("a task with at most {MAX_OBS} observations")));
+        }
+        let base = BaseHyperParams {
+            batch_size: self.batch_size,
+            minibatch_size: self.minibatch_size,
+            gamma: self.gamma,
+            gae_lambda: self.gae_lambda,
+        };
+        let hp = hparams::scale(&base, self.ref_cycle_time_ms, self.cycle_time_ms, self.scheme);
+        if self.actors > hp.batch_size {
+            return Err(invalid(
+                "actors",
+                self.actors,
+                format!("at most the resolved batch size b_δt = {} (each actor needs a share)", hp.batch_size),
+            ));
+        }
+        let physics_per_update = (hp.batch_size * action_repeat) as u64;
+        let total_updates = self.total_physics_steps.div_ceil(physics_per_update);
+        Ok(Resolved {
+            config: self.clone(),
+            hp,
+            action_repeat,
+            episode_physics_steps,
+            obs_dim: self.task.obs_dim(),
+            act_dim: self.task.act_dim(),
+            total_updates,
+            config_hash: self.hash(),
+        })
+    }
+}
+
+/// Most actor processes one run may have.
+pub const MAX_ACTORS: usize = 64;
+
+/// A validated config with every derived value, computed once.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Resolved {
+    /// The validated config.
+    pub config: RunConfig,
+    /// b, m, γ, λ at this δt.
+    pub hp: HyperParams,
+    /// Physics steps per action, k = δt / physics step.
+    pub action_repeat: usize,
+    /// Physics steps in one episode (time limit).
+    pub episode_physics_steps: usize,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub act_dim: usize,
+    /// Updates until the budget is spent: ceil(budget / (b_δt · k)).
+    pub total_updates: u64,
+    /// [`RunConfig::hash`] of the config.
+    pub config_hash: u64,
+}
+
+impl Resolved {
+    /// Transitions actor `actor` contributes to each batch (shares differ by at most one).
+    pub fn share(&self, actor: usize) -> usize {
+        hparams::even_split(self.hp.batch_size, self.config.actors).nth(actor).unwrap_or(0)
+    }
+
+    /// The resolved values as `(name, value)` rows, for the start-up table.
+    pub fn rows(&self) -> Vec<(&'static str, String)> {
+        let c = &self.config;
+        vec![
+            ("task", c.task.name().to_owned()),
+            ("cycle_time_ms (δt)", c.cycle_time_ms.to_string()),
+            ("ref_cycle_time_ms (δt0)", c.ref_cycle_time_ms.to_string()),
+            ("physics_dt_ms", c.physics_dt_ms.to_string()),
+            ("action_repeat (k)", self.action_repeat.to_string()),
+            ("episode physics steps", self.episode_physics_steps.to_string()),
+            ("scheme", c.scheme.name().to_owned()),
+            ("batch_size (b_δt)", self.hp.batch_size.to_string()),
+            ("minibatch_size (m_δt)", self.hp.minibatch_size.to_string()),
+            ("minibatches per epoch", self.hp.num_minibatches.to_string()),
+            ("gamma (γ_δt)", format!("{:.6}", self.hp.gamma)),
+            ("gae_lambda (λ_δt)", format!("{:.6}", self.hp.gae_lambda)),
+            ("epochs", c.epochs.to_string()),
+            ("learning_rate", c.learning_rate.to_string()),
+            ("truncation", format!("{:?}", c.truncation).to_lowercase()),
+            ("actors", c.actors.to_string()),
+            ("total_physics_steps", c.total_physics_steps.to_string()),
+            ("updates", self.total_updates.to_string()),
+            ("seed", c.seed.to_string()),
+        ]
+    }
+}
+
+/// `a / b` when it is a whole number ≥ 1 (within floating-point slack), else `None`.
+fn whole_ratio(a: f64, b: f64) -> Option<usize> {
+    let r = a / b;
+    let k = r.round();
+    (k >= 1.0 && (r - k).abs() < 1e-9 * k.max(1.0)).then_some(k as usize)
+}
+
+/// FNV-1a, 64 bit.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+/// Seed of actor `actor` in a run seeded `seed` (SplitMix64 of both, so actors differ).
+pub fn actor_seed(seed: u64, actor: usize) -> u64 {
+    let mut z = seed ^ (actor as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) const REACHER_TOML: &str = include_str!("../../configs/reacher.toml");
+
+    fn with(key: &str, value: toml::Value) -> Result<Resolved, ConfigError> {
+        let mut o = Overrides::default();
+        o.0.push((key.to_owned(), value));
+        RunConfig::from_toml_str(REACHER_TOML, "test", &o)?.resolve()
+    }
+
+    fn err_text(r: Result<Resolved, ConfigError>) -> String {
+        r.expect_err("config should be refused").to_string()
+    }
+
+    #[test]
+    fn reacher_preset_holds_the_paper_values() {
+        let r = RunConfig::from_toml_str(REACHER_TOML, "test", &Overrides::default())
+            .and_then(|c| c.resolve())
+            .expect("preset is valid");
+        let c = &r.config;
+        assert_eq!((c.batch_size, c.minibatch_size, c.epochs), (2000, 50, 10));
+        assert_eq!((c.gamma, c.gae_lambda, c.learning_rate, c.clip_coef, c.vf_coef), (0.99, 0.95, 3e-4, 0.2, 1.0));
+        assert_eq!((c.physics_dt_ms, c.ref_cycle_time_ms, c.episode_s), (2.0, 16.0, 2.4));
+        assert_eq!((r.action_repeat, r.episode_physics_steps), (8, 1200));
+    }
+
+    #[test]
+    fn flags_override_the_file() {
+        let r = with("cycle_time_ms", toml::Value::Float(2.0)).expect("valid");
+        assert_eq!((r.action_repeat, r.hp.batch_size, r.hp.minibatch_size), (1, 16000, 400));
+    }
+
+    #[test]
+    fn bad_values_name_field_value_and_allowed() {
+        let t = err_text(with("cycle_time_ms", toml::Value::Float(5.0)));
+        assert!(t.contains("cycle_time_ms") && t.contains('5') && t.contains("whole multiple"), "{t}");
+        let t = err_text(with("cycle_time_ms", toml::Value::Float(1.0)));
+        assert!(t.contains("cycle_time_ms") && t.contains("at least"), "{t}");
+        let t = err_text(with("minibatch_size", toml::Value::Integer(4000)));
+        assert!(t.contains("minibatch_size") && t.contains("4000") && t.contains("2000"), "{t}");
+        let t = err_text(with("gamma", toml::Value::Float(0.0)));
+        assert!(t.contains("gamma") && t.contains("(0, 1]"), "{t}");
+        let t = err_text(with("gae_lambda", toml::Value::Float(1.5)));
+        assert!(t.contains("gae_lambda") && t.contains("1.5"), "{t}");
+        let t = err_text(with("actors", toml::Value::Integer(0)));
+        assert!(t.contains("actors") && t.contains('0'), "{t}");
+        let t = err_text(with("batch_size", toml::Value::Integer(0)));
+        assert!(t.contains("batch_size"), "{t}");
+        let t = err_text(with("scheme", toml::Value::String("dt_aware".into())));
+        assert!(t.contains("dt_aware") && t.contains("dt-aware"), "{t}");
+        let t = err_text(with("total_physics_steps", toml::Value::Integer(-5)));
+        assert!(t.contains("total_physics_steps") || t.contains("-5"), "{t}");
+    }
+
+    #[test]
+    fn unknown_and_missing_keys_are_refused() {
+        let t = err_text(RunConfig::from_toml_str(&format!("{REACHER_TOML}\nbatchsize = 3\n"), "test", &Overrides::default())
+            .and_then(|c| c.resolve()));
+        assert!(t.contains("batchsize"), "{t}");
+        let without_seed: String = REACHER_TOML.lines().filter(|l| !l.starts_with("seed")).collect::<Vec<_>>().join("\n");
+        let t = err_text(RunConfig::from_toml_str(&without_seed, "test", &Overrides::default()).and_then(|c| c.resolve()));
+        assert!(t.contains("seed"), "{t}");
+        let mut o = Overrides::default();
+        o.set_raw("gama=0.9").expect("syntax ok");
+        let t = err_text(RunConfig::from_toml_str(REACHER_TOML, "test", &o).and_then(|c| c.resolve()));
+        assert!(t.contains("gama") && t.contains("gamma"), "{t}");
+    }
+
+    #[test]
+    fn hash_changes_with_any_field_and_actor_seeds_differ() {
+        let a = RunConfig::from_toml_str(REACHER_TOML, "t", &Overrides::default()).expect("valid");
+        let mut b = a.clone();
+        b.seed += 1;
+        assert_ne!(a.hash(), b.hash());
+        assert_eq!(a.hash(), a.clone().hash());
+        assert_ne!(actor_seed(1, 0), actor_seed(1, 1));
+        assert_ne!(actor_seed(1, 0), actor_seed(2, 0));
+    }
+
+    #[test]
+    fn shares_cover_the_batch() {
+        let r = with("actors", toml::Value::Integer(3)).expect("valid");
+        let total: usize = (0..3).map(|a| r.share(a)).sum();
+        assert_eq!(total, r.hp.batch_size);
+        assert_eq!((r.share(0), r.share(2)), (667, 666));
+    }
+}

@@ -1,0 +1,285 @@
+//! Command line of the `learner` binary: `run` (train, launching the actors) and
+//! `hparams` (print the resolved hyper-parameters of every scheme).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use common::config::{Overrides, Resolved, RunConfig};
+use common::hparams::{self, BaseHyperParams, Scheme};
+
+use crate::train::{TrainOptions, train};
+
+/// dtppo learner: PPO whose hyper-parameters follow the action cycle time.
+#[derive(Debug, Parser)]
+#[command(name = "learner", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Train: start the learner and launch the actors.
+    Run(RunArgs),
+    /// Print b, m, γ, λ at a cycle time under every scheme.
+    Hparams(HparamsArgs),
+}
+
+/// Config file and per-field overrides (flag names are the config keys).
+#[derive(Debug, Clone, Args)]
+pub struct ConfigArgs {
+    /// Config file [default: configs/<task>.toml, reacher when no task is given].
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Task: reacher or double-pendulum.
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Action cycle time δt in milliseconds (a whole multiple of the physics step).
+    #[arg(long)]
+    pub cycle_time_ms: Option<f64>,
+    /// Reference cycle time δt0 in milliseconds.
+    #[arg(long)]
+    pub ref_cycle_time_ms: Option<f64>,
+    /// Physics step in milliseconds.
+    #[arg(long)]
+    pub physics_dt_ms: Option<f64>,
+    /// Hyper-parameter scheme: default, dt-aware, dt-aware-always-exp, dt-aware-fixed-gamma.
+    #[arg(long)]
+    pub scheme: Option<String>,
+    /// Batch size b at δt0 (transitions).
+    #[arg(long)]
+    pub batch_size: Option<i64>,
+    /// Minibatch size m at δt0 (transitions).
+    #[arg(long)]
+    pub minibatch_size: Option<i64>,
+    /// Discount γ at δt0.
+    #[arg(long)]
+    pub gamma: Option<f64>,
+    /// GAE λ at δt0.
+    #[arg(long)]
+    pub gae_lambda: Option<f64>,
+    /// PPO epochs per update.
+    #[arg(long)]
+    pub epochs: Option<i64>,
+    /// Adam learning rate.
+    #[arg(long)]
+    pub learning_rate: Option<f64>,
+    /// Time-limit handling: bootstrap or paper.
+    #[arg(long)]
+    pub truncation: Option<String>,
+    /// Actor processes.
+    #[arg(long)]
+    pub actors: Option<i64>,
+    /// Budget in physics steps.
+    #[arg(long)]
+    pub total_physics_steps: Option<i64>,
+    /// Seed of the run.
+    #[arg(long)]
+    pub seed: Option<i64>,
+    /// Any other config key: `--set key=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+impl ConfigArgs {
+    /// Loads the file, applies the flags, validates and resolves.
+    pub fn resolve(&self) -> anyhow::Result<Resolved> {
+        let path = match (&self.config, &self.task) {
+            (Some(p), _) => p.clone(),
+            (None, Some(t)) => PathBuf::from(format!("configs/{}.toml", t.replace('-', "_"))),
+            (None, None) => PathBuf::from("configs/reacher.toml"),
+        };
+        let mut o = Overrides::default();
+        o.set("task", self.task.clone());
+        o.set("cycle_time_ms", self.cycle_time_ms);
+        o.set("ref_cycle_time_ms", self.ref_cycle_time_ms);
+        o.set("physics_dt_ms", self.physics_dt_ms);
+        o.set("scheme", self.scheme.clone());
+        o.set("batch_size", self.batch_size);
+        o.set("minibatch_size", self.minibatch_size);
+        o.set("gamma", self.gamma);
+        o.set("gae_lambda", self.gae_lambda);
+        o.set("epochs", self.epochs);
+        o.set("learning_rate", self.learning_rate);
+        o.set("truncation", self.truncation.clone());
+        o.set("actors", self.actors);
+        o.set("total_physics_steps", self.total_physics_steps);
+        o.set("seed", self.seed);
+        for s in &self.set {
+            o.set_raw(s)?;
+        }
+        let cfg = RunConfig::load(&path, &o)?;
+        Ok(cfg.resolve()?)
+    }
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Folder for run folders.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Run id (folder name and shared-memory prefix) [default: <task>-dt<δt>-s<seed>-<time>-<pid>].
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Actor binary to launch [default: `actor` beside this binary].
+    #[arg(long)]
+    actor_bin: Option<PathBuf>,
+    /// Do not launch actors; wait for actors started separately.
+    #[arg(long)]
+    no_actors: bool,
+    /// No progress line.
+    #[arg(long)]
+    quiet: bool,
+    /// Seconds to wait for a batch's shares before giving up.
+    #[arg(long, default_value_t = 120.0)]
+    actor_timeout_s: f64,
+}
+
+#[derive(Debug, Args)]
+struct HparamsArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Parses flags, sets up logging and runs the chosen command.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match dispatch(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Cmd::Run(a) => run(a),
+        Cmd::Hparams(a) => {
+            let r = a.config.resolve()?;
+            print!("{}", hparams_report(&r, a.json));
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn default_run_id(r: &Resolved) -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    format!("{}-dt{}-s{}-{}-{}", r.config.task.name(), r.config.cycle_time_ms, r.config.seed, secs, std::process::id())
+}
+
+fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
+    let resolved = a.config.resolve()?;
+    let run_id = a.run_id.clone().unwrap_or_else(|| default_run_id(&resolved));
+    if run_id.is_empty() || !run_id.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
+        anyhow::bail!("invalid value for `run_id`: {run_id:?}; allowed: letters, digits, '-', '_', '.'");
+    }
+    let actor_bin = if a.no_actors {
+        None
+    } else {
+        Some(match a.actor_bin {
+            Some(p) => p,
+            None => std::env::current_exe()
+                .context("locating the learner binary")?
+                .with_file_name(format!("actor{}", std::env::consts::EXE_SUFFIX)),
+        })
+    };
+    if let Some(bin) = &actor_bin {
+        anyhow::ensure!(bin.exists(), "actor binary {} not found (build it or pass --actor-bin)", bin.display());
+    }
+    eprintln!("{}", table(&resolved));
+    let opts = TrainOptions {
+        resolved,
+        runs_dir: a.runs_dir,
+        run_id,
+        actor_bin,
+        progress: !a.quiet,
+        actor_timeout: Duration::from_secs_f64(a.actor_timeout_s.max(0.1)),
+    };
+    let s = train(&opts)?;
+    eprintln!(
+        "{} after {} updates, {} physics steps in {:.1}s ({:.0} steps/s); final mean episodic return {:.2}; run folder {}",
+        if s.interrupted { "interrupted" } else { "done" },
+        s.updates,
+        s.physics_steps,
+        s.wall_s,
+        s.physics_steps as f64 / s.wall_s.max(1e-9),
+        s.final_return,
+        s.run_dir.display()
+    );
+    Ok(if s.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+/// The resolved config as an aligned two-column table.
+pub fn table(r: &Resolved) -> String {
+    let rows = r.rows();
+    let w = rows.iter().map(|(k, _)| k.chars().count()).max().unwrap_or(0);
+    rows.iter().map(|(k, v)| format!("{k:<w$}  {v}")).collect::<Vec<_>>().join("\n")
+}
+
+/// b, m, γ, λ under every scheme at the config's δt, as a table or JSON.
+pub fn hparams_report(r: &Resolved, json: bool) -> String {
+    let c = &r.config;
+    let base = BaseHyperParams {
+        batch_size: c.batch_size,
+        minibatch_size: c.minibatch_size,
+        gamma: c.gamma,
+        gae_lambda: c.gae_lambda,
+    };
+    let rows: Vec<(Scheme, hparams::HyperParams)> =
+        Scheme::ALL.iter().map(|&s| (s, hparams::scale(&base, c.ref_cycle_time_ms, c.cycle_time_ms, s))).collect();
+    if json {
+        let v: Vec<_> = rows
+            .iter()
+            .map(|(s, h)| {
+                serde_json::json!({
+                    "task": c.task.name(), "cycle_time_ms": c.cycle_time_ms, "ref_cycle_time_ms": c.ref_cycle_time_ms,
+                    "scheme": s.name(), "batch_size": h.batch_size, "minibatch_size": h.minibatch_size,
+                    "num_minibatches": h.num_minibatches, "gamma": h.gamma, "gae_lambda": h.gae_lambda,
+                })
+            })
+            .collect();
+        format!("{}\n", serde_json::Value::Array(v))
+    } else {
+        let mut out = format!(
+            "task {}, δt = {} ms, δt0 = {} ms\n{:<22} {:>7} {:>7} {:>5} {:>10} {:>10}\n",
+            c.task.name(),
+            c.cycle_time_ms,
+            c.ref_cycle_time_ms,
+            "scheme",
+            "b",
+            "m",
+            "n_mb",
+            "gamma",
+            "lambda"
+        );
+        for (s, h) in rows {
+            out += &format!(
+                "{:<22} {:>7} {:>7} {:>5} {:>10.6} {:>10.6}\n",
+                s.name(),
+                h.batch_size,
+                h.minibatch_size,
+                h.num_minibatches,
+                h.gamma,
+                h.gae_lambda
+            );
+        }
+        out
+    }
+}
+

@@ -1,0 +1,8 @@
+//! dtppo learner: PPO with burn over δt-scaled batches received from actors over
+//! iceoryx2, weights broadcast back, metrics and checkpoints in a run folder.
+pub mod checkpoint;
+pub mod cli;
+pub mod gae;
+pub mod metrics;
+pub mod ppo;
+pub mod train;

@@ -1,0 +1,4 @@
+//! `learner` binary: see [`learner::cli`].
+fn main() -> std::process::ExitCode {
+    learner::cli::main()
+}

@@ -1,0 +1,177 @@
+//! The run folder: resolved config, metadata, `metrics.csv` (CleanRL's names) and the
+//! per-share audit trail `batches.csv`.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use common::config::Resolved;
+
+use crate::checkpoint::write_bytes_atomic;
+use crate::train::TrainError;
+
+/// One row of `metrics.csv`, written after every update.
+#[derive(Debug, Clone)]
+pub struct MetricsRow {
+    /// Update number (1-based).
+    pub update: u64,
+    /// Agent steps (transitions) so far.
+    pub global_step: u64,
+    /// Physics steps so far.
+    pub physics_steps: u64,
+    /// Seconds since training started.
+    pub wall_s: f64,
+    /// Mean return of the episodes that ended in this batch (NaN if none).
+    pub episodic_return: f64,
+    /// Mean length in physics steps of those episodes.
+    pub episodic_length: f64,
+    /// Episodes that ended in this batch.
+    pub episodes: u32,
+    /// Clipped surrogate loss.
+    pub policy_loss: f32,
+    /// Value MSE.
+    pub value_loss: f32,
+    /// CleanRL's approx_kl.
+    pub approx_kl: f32,
+    /// Fraction of clipped ratios.
+    pub clipfrac: f32,
+    /// Explained variance of the value targets.
+    pub explained_variance: f64,
+    /// Physics steps per second since the start.
+    pub sps: f64,
+    /// Policy version after the update.
+    pub policy_version: u64,
+    /// Seconds waiting for the batch.
+    pub collect_s: f64,
+    /// Seconds assembling, computing GAE and updating.
+    pub update_s: f64,
+    /// The update was skipped (non-finite loss).
+    pub skipped: bool,
+    /// Rollout samples rejected so far.
+    pub rejected: u64,
+}
+
+/// Header line of `metrics.csv`.
+pub const METRICS_HEADER: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples";
+
+/// One actor's share in one update, as recorded in `batches.csv`.
+#[derive(Debug, Clone)]
+pub struct AuditRow {
+    /// Update number.
+    pub update: u64,
+    /// Actor id.
+    pub actor: usize,
+    /// Policy version the share was collected with.
+    pub policy_version: u64,
+    /// First transition index of the share.
+    pub first_index: u64,
+    /// Last transition index of the share.
+    pub last_index: u64,
+    /// Transitions in the share.
+    pub len: usize,
+}
+
+/// Writers of a run folder.
+pub struct RunFiles {
+    dir: PathBuf,
+    metrics: Mutex<BufWriter<File>>,
+    audit: Mutex<BufWriter<File>>,
+}
+
+fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> TrainError {
+    let path = path.to_owned();
+    move |source| TrainError::Io { what, path, source }
+}
+
+/// The commit the binary runs from (`git rev-parse HEAD`, with `-dirty` when the tree has changes).
+pub fn git_hash() -> String {
+    let out = std::process::Command::new("git").args(["rev-parse", "HEAD"]).output();
+    let Ok(out) = out else { return "unknown".into() };
+    if !out.status.success() {
+        return "unknown".into();
+    }
+    let hash = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+    let dirty = std::process::Command::new("git")
+        .args(["status", "--porcelain", "--untracked-files=no"])
+        .output()
+        .map(|o| !o.stdout.is_empty())
+        .unwrap_or(false);
+    if dirty { format!("{hash}-dirty") } else { hash }
+}
+
+impl RunFiles {
+    /// Creates `runs_dir/run_id/` with `config.toml` and `meta.json`, and opens the CSVs.
+    pub fn create(runs_dir: &Path, run_id: &str, r: &Resolved) -> Result<RunFiles, TrainError> {
+        let dir = runs_dir.join(run_id);
+        std::fs::create_dir_all(&dir).map_err(io("create run folder", &dir))?;
+        let cfg_path = dir.join("config.toml");
+        write_bytes_atomic(&cfg_path, r.config.to_toml().as_bytes()).map_err(io("write", &cfg_path))?;
+        let meta = serde_json::json!({
+            "run_id": run_id,
+            "git_hash": git_hash(),
+            "config_hash": format!("{:016x}", r.config_hash),
+            "resolved": r,
+            "command": std::env::args().collect::<Vec<_>>(),
+        });
+        let meta_path = dir.join("meta.json");
+        let meta_bytes = serde_json::to_vec_pretty(&meta).map_err(|e| io("serialise", &meta_path)(std::io::Error::other(e)))?;
+        write_bytes_atomic(&meta_path, &meta_bytes).map_err(io("write", &meta_path))?;
+        let open = |name: &str, header: &str| -> Result<Mutex<BufWriter<File>>, TrainError> {
+            let p = dir.join(name);
+            let f = File::create(&p).map_err(io("create", &p))?;
+            let mut w = BufWriter::new(f);
+            writeln!(w, "{header}").map_err(io("write", &p))?;
+            Ok(Mutex::new(w))
+        };
+        Ok(RunFiles {
+            metrics: open("metrics.csv", METRICS_HEADER)?,
+            audit: open("batches.csv", "update,actor,policy_version,first_index,last_index,len")?,
+            dir,
+        })
+    }
+
+    /// The run folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Appends a metrics row (flushed, so a crash loses at most the row being written).
+    pub fn metrics(&self, m: &MetricsRow) -> Result<(), TrainError> {
+        let p = self.dir.join("metrics.csv");
+        let mut w = self.metrics.lock().unwrap_or_else(|e| e.into_inner());
+        writeln!(
+            w,
+            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{}",
+            m.update,
+            m.global_step,
+            m.physics_steps,
+            m.wall_s,
+            m.episodic_return,
+            m.episodic_length,
+            m.episodes,
+            m.policy_loss,
+            m.value_loss,
+            m.approx_kl,
+            m.clipfrac,
+            m.explained_variance,
+            m.sps,
+            m.policy_version,
+            m.collect_s,
+            m.update_s,
+            u8::from(m.skipped),
+            m.rejected
+        )
+        .and_then(|()| w.flush())
+        .map_err(io("write", &p))
+    }
+
+    /// Appends an audit row.
+    pub fn audit(&self, a: &AuditRow) -> Result<(), TrainError> {
+        let p = self.dir.join("batches.csv");
+        let mut w = self.audit.lock().unwrap_or_else(|e| e.into_inner());
+        writeln!(w, "{},{},{},{},{},{}", a.update, a.actor, a.policy_version, a.first_index, a.last_index, a.len)
+            .and_then(|()| w.flush())
+            .map_err(io("write", &p))
+    }
+}

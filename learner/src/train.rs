@@ -1,0 +1,586 @@
+//! The learner process: assembles each batch from every actor's share, computes GAE,
+//! runs PPO and broadcasts the new weights; optionally launches the actors itself.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::config::Resolved;
+use common::config::Truncation;
+use common::policy::PolicyShape;
+use common::wire::{
+    self, Capacity, Ipc, RolloutHeader, ServiceNames, Transition, WEIGHTS_FLAG_STOP, WIRE_VERSION,
+    WeightsHeader,
+};
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+
+use crate::checkpoint::{self, Checkpoint};
+use crate::gae::{End, gae};
+use crate::metrics::{AuditRow, MetricsRow, RunFiles};
+use crate::ppo::{Batch, Ppo, PpoConfig};
+
+/// What to run and where.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// The validated config.
+    pub resolved: Resolved,
+    /// Folder that run folders go into (`runs/`).
+    pub runs_dir: PathBuf,
+    /// Run id: folder name and iceoryx2 service prefix.
+    pub run_id: String,
+    /// Launch the actors with this binary (None: they are started by someone else).
+    pub actor_bin: Option<PathBuf>,
+    /// Show a live progress line on stderr.
+    pub progress: bool,
+    /// Give up when an update's shares do not arrive within this time.
+    pub actor_timeout: Duration,
+}
+
+/// Why training stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Run folder or file I/O.
+    #[error("{what} {path}: {source}")]
+    Io {
+        /// What was being done.
+        what: &'static str,
+        /// The path involved.
+        path: PathBuf,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+    /// An iceoryx2 service could not be opened.
+    #[error(transparent)]
+    Service(#[from] wire::ServiceError),
+    /// An iceoryx2 port operation failed.
+    #[error("iceoryx2 {what} failed: {message}")]
+    Ipc {
+        /// What was being done.
+        what: &'static str,
+        /// What iceoryx2 said.
+        message: String,
+    },
+    /// An actor process this learner launched exited.
+    #[error("actor {actor} exited ({status}); see {log}")]
+    ActorExited {
+        /// Actor id.
+        actor: usize,
+        /// Exit status.
+        status: String,
+        /// Its log file.
+        log: String,
+    },
+    /// Shares did not arrive in time.
+    #[error("update {update}: waited {waited:?} for shares from actors {missing:?}")]
+    Timeout {
+        /// Update number.
+        update: u64,
+        /// Time waited.
+        waited: Duration,
+        /// Actors whose share is missing.
+        missing: Vec<usize>,
+    },
+}
+
+fn ipc(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> TrainError {
+    move |e| TrainError::Ipc { what, message: format!("{e:?}") }
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// Updates done.
+    pub updates: u64,
+    /// Physics steps taken by all actors.
+    pub physics_steps: u64,
+    /// Mean episodic return over the last 10 % of updates that ended episodes.
+    pub final_return: f64,
+    /// Wall time in seconds.
+    pub wall_s: f64,
+    /// True when a signal cut the run short.
+    pub interrupted: bool,
+}
+
+/// Actor processes launched by the learner; killed when dropped.
+struct Actors {
+    children: Vec<(Child, PathBuf)>,
+}
+
+impl Actors {
+    fn spawn(bin: &Path, run_dir: &Path, run_id: &str, n: usize) -> Result<Actors, TrainError> {
+        let mut children = Vec::with_capacity(n);
+        for i in 0..n {
+            let log_path = run_dir.join(format!("actor-{i}.log"));
+            let log = std::fs::File::create(&log_path)
+                .map_err(|source| TrainError::Io { what: "create", path: log_path.clone(), source })?;
+            let err = log.try_clone().map_err(|source| TrainError::Io { what: "open", path: log_path.clone(), source })?;
+            let child = Command::new(bin)
+                .arg("run")
+                .arg("--run-dir")
+                .arg(run_dir)
+                .arg("--run-id")
+                .arg(run_id)
+                .arg("--actor-id")
+                .arg(i.to_string())
+                .stdin(Stdio::null())
+                .stdout(log)
+                .stderr(err)
+                .spawn()
+                .map_err(|source| TrainError::Io { what: "spawn actor", path: bin.to_owned(), source })?;
+            children.push((child, log_path));
+        }
+        Ok(Actors { children })
+    }
+
+    /// The first actor that has exited, if any.
+    fn check(&mut self) -> Result<(), TrainError> {
+        for (i, (c, log)) in self.children.iter_mut().enumerate() {
+            if let Ok(Some(status)) = c.try_wait() {
+                return Err(TrainError::ActorExited { actor: i, status: status.to_string(), log: log.display().to_string() });
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits up to `grace` for every actor to exit, then kills the rest.
+    fn finish(&mut self, grace: Duration) {
+        let start = Instant::now();
+        for (c, _) in &mut self.children {
+            while start.elapsed() < grace {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.children.clear();
+    }
+}
+
+impl Drop for Actors {
+    fn drop(&mut self) {
+        for (c, _) in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The learner's iceoryx2 ports.
+struct Ports {
+    node: Node<Ipc>,
+    rollout_sub: iceoryx2::port::subscriber::Subscriber<Ipc, [Transition], RolloutHeader>,
+    rollout_ready: iceoryx2::port::listener::Listener<Ipc>,
+    weights_pub: iceoryx2::port::publisher::Publisher<Ipc, [f32], WeightsHeader>,
+    weights_ready: iceoryx2::port::notifier::Notifier<Ipc>,
+    config_hash: u64,
+}
+
+impl Ports {
+    fn open(run_id: &str, r: &Resolved, flat_len: usize) -> Result<Ports, TrainError> {
+        let names = ServiceNames::new(run_id);
+        let cap = Capacity { actors: r.config.actors };
+        let node_name = NodeName::new("dtppo-learner").map_err(|e| ipc("node name")(&e))?;
+        let node = NodeBuilder::new().name(&node_name).create::<Ipc>().map_err(|e| ipc("node create")(&e))?;
+        let rollout_sub = wire::rollout_service(&node, &names, cap)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("rollout subscriber")(&e))?;
+        let rollout_ready = wire::event_service(&node, &names.rollout_ready, cap)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc("rollout listener")(&e))?;
+        let weights_pub = wire::weights_service(&node, &names, cap)?
+            .publisher_builder()
+            .initial_max_slice_len(flat_len)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| ipc("weights publisher")(&e))?;
+        let weights_ready = wire::event_service(&node, &names.weights_ready, cap)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("weights notifier")(&e))?;
+        Ok(Ports { node, rollout_sub, rollout_ready, weights_pub, weights_ready, config_hash: r.config_hash })
+    }
+
+    fn publish(&self, version: u64, weights: &[f32], flags: u32) -> Result<(), TrainError> {
+        let mut sample = self.weights_pub.loan_slice_uninit(weights.len()).map_err(|e| ipc("weights loan")(&e))?;
+        *sample.user_header_mut() = WeightsHeader { wire_version: WIRE_VERSION, flags, config_hash: self.config_hash, version };
+        let sample = sample.write_from_slice(weights);
+        sample.send().map_err(|e| ipc("weights send")(&e))?;
+        self.weights_ready.notify().map_err(|e| ipc("weights notify")(&e))?;
+        Ok(())
+    }
+
+    fn interrupted(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_err()
+    }
+}
+
+/// Counters of what the learner refused.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Rejections {
+    /// Samples whose header did not match the run (hash, sizes, id, wire version).
+    pub malformed: u64,
+    /// Samples collected under an older policy version.
+    pub stale: u64,
+    /// A second share from the same actor for the same update.
+    pub duplicate: u64,
+    /// Shares whose transition indices did not continue the actor's previous share.
+    pub out_of_order: u64,
+}
+
+fn header_problem(h: &RolloutHeader, payload_len: usize, r: &Resolved) -> Option<String> {
+    let actor = h.actor_id as usize;
+    if h.wire_version != WIRE_VERSION {
+        return Some(format!("wire version {} (expected {WIRE_VERSION})", h.wire_version));
+    }
+    if h.config_hash != r.config_hash {
+        return Some(format!("config hash {:016x} (expected {:016x})", h.config_hash, r.config_hash));
+    }
+    if actor >= r.config.actors {
+        return Some(format!("actor id {actor} (allowed 0..{})", r.config.actors));
+    }
+    let share = r.share(actor);
+    if h.len as usize != share || payload_len != share {
+        return Some(format!("length {} / payload {payload_len} (expected {share})", h.len));
+    }
+    if h.obs_dim as usize != r.obs_dim || h.act_dim as usize != r.act_dim {
+        return Some(format!("sizes obs {} act {} (expected {} {})", h.obs_dim, h.act_dim, r.obs_dim, r.act_dim));
+    }
+    None
+}
+
+type RolloutSample = iceoryx2::sample::Sample<Ipc, [Transition], RolloutHeader>;
+
+/// Runs training to the budget (or until interrupted) and writes the run folder.
+pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
+    let r = &opts.resolved;
+    let cfg = &r.config;
+    let files = RunFiles::create(&opts.runs_dir, &opts.run_id, r)?;
+    let run_dir = files.dir().to_owned();
+    let shape = PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
+    let mut ppo = Ppo::new(PpoConfig {
+        obs_dim: r.obs_dim,
+        act_dim: r.act_dim,
+        learning_rate: cfg.learning_rate,
+        clip_coef: cfg.clip_coef as f32,
+        vf_coef: cfg.vf_coef as f32,
+        epochs: cfg.epochs,
+        num_minibatches: r.hp.num_minibatches,
+        seed: cfg.seed,
+    });
+    let ports = Ports::open(&opts.run_id, r, shape.flat_len())?;
+    let mut actors = match &opts.actor_bin {
+        Some(bin) => Some(Actors::spawn(bin, &run_dir, &opts.run_id, cfg.actors)?),
+        None => None,
+    };
+    tracing::info!(run = %run_dir.display(), "learner ready; {} actors", cfg.actors);
+
+    let b = r.hp.batch_size;
+    let (gamma, lambda) = (r.hp.gamma as f32, r.hp.gae_lambda as f32);
+    let mut version = 1u64;
+    ports.publish(version, &ppo.policy_flat(), 0)?;
+    let start = Instant::now();
+    let mut rejections = Rejections::default();
+    let mut next_index = vec![0u64; cfg.actors];
+    let mut physics_steps = 0u64;
+    let mut agent_steps = 0u64;
+    let mut recent_returns: Vec<f64> = Vec::new();
+    let mut interrupted = false;
+    let mut progress = Progress::new(opts.progress, r.total_updates);
+    let mut batch = Batch {
+        obs: Vec::with_capacity(b * r.obs_dim),
+        actions: Vec::with_capacity(b * r.act_dim),
+        log_probs: Vec::with_capacity(b),
+        advantages: Vec::with_capacity(b),
+        returns: Vec::with_capacity(b),
+    };
+    let mut update = 0u64;
+    while update < r.total_updates {
+        update += 1;
+        let t_collect = Instant::now();
+        // ---- collect one share from every actor, all under `version`
+        let mut shares: Vec<Option<RolloutSample>> = (0..cfg.actors).map(|_| None).collect();
+        let mut have = 0;
+        let mut last_progress = Instant::now();
+        while have < cfg.actors {
+            while let Some(sample) = ports.rollout_sub.receive().map_err(|e| ipc("rollout receive")(&e))? {
+                let h = *sample.user_header();
+                if let Some(problem) = header_problem(&h, sample.payload().len(), r) {
+                    rejections.malformed += 1;
+                    tracing::warn!("rejected a rollout: {problem}");
+                    continue;
+                }
+                let a = h.actor_id as usize;
+                if h.policy_version != version {
+                    rejections.stale += 1;
+                    continue;
+                }
+                if shares[a].is_some() {
+                    rejections.duplicate += 1;
+                    continue;
+                }
+                if sample.payload().first().map(|t| t.index) != Some(next_index[a]) {
+                    rejections.out_of_order += 1;
+                    tracing::warn!("actor {a}: share does not continue at transition {}", next_index[a]);
+                    continue;
+                }
+                shares[a] = Some(sample);
+                have += 1;
+                last_progress = Instant::now();
+            }
+            if have == cfg.actors {
+                break;
+            }
+            if ports.interrupted() {
+                interrupted = true;
+                break;
+            }
+            if let Some(a) = actors.as_mut() {
+                a.check()?;
+            }
+            if last_progress.elapsed() > opts.actor_timeout {
+                let missing = (0..cfg.actors).filter(|&i| shares[i].is_none()).collect();
+                return Err(TrainError::Timeout { update, waited: last_progress.elapsed(), missing });
+            }
+            // Deliver the newest weights to actors that attached since the last send.
+            ports.weights_pub.update_connections().map_err(|e| ipc("weights connections")(&e))?;
+            ports.rollout_ready.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| ipc("rollout wait")(&e))?;
+        }
+        if interrupted {
+            update -= 1;
+            break;
+        }
+        let collect_s = t_collect.elapsed().as_secs_f64();
+
+        // ---- assemble: one copy from shared memory into the batch
+        let t_update = Instant::now();
+        batch.obs.clear();
+        batch.actions.clear();
+        batch.log_probs.clear();
+        let mut rewards = Vec::with_capacity(b);
+        let mut ends = Vec::with_capacity(b);
+        let mut extra_obs: Vec<f32> = Vec::new(); // bootstrap and cut-off observations
+        let mut extra_of = Vec::with_capacity(b); // index into extra_obs rows, per transition
+        let mut share_bounds = Vec::with_capacity(cfg.actors);
+        let mut episodes = 0u32;
+        let mut return_sum = 0f64;
+        let mut length_sum = 0u64;
+        let mut update_physics = 0u64;
+        for (a, s) in shares.iter().enumerate() {
+            let s = s.as_ref().expect("every share should be present after collection");
+            let h = s.user_header();
+            let start_row = batch.log_probs.len();
+            for t in s.payload() {
+                batch.obs.extend_from_slice(&t.obs[..r.obs_dim]);
+                batch.actions.extend_from_slice(&t.action[..r.act_dim]);
+                batch.log_probs.push(t.log_prob);
+                rewards.push(t.reward);
+                update_physics += u64::from(t.physics_steps);
+                let end = if t.terminated() {
+                    End::Terminated
+                } else if t.truncated() {
+                    match cfg.truncation {
+                        Truncation::Bootstrap => End::Truncated,
+                        Truncation::Paper => End::Terminated,
+                    }
+                } else {
+                    End::Continue
+                };
+                ends.push(end);
+                if end == End::Truncated {
+                    extra_of.push(Some(extra_obs.len() / r.obs_dim));
+                    extra_obs.extend_from_slice(&t.final_obs[..r.obs_dim]);
+                } else {
+                    extra_of.push(None);
+                }
+            }
+            let boot_row = extra_obs.len() / r.obs_dim;
+            extra_obs.extend_from_slice(&h.bootstrap_obs[..r.obs_dim]);
+            share_bounds.push((start_row, batch.log_probs.len(), boot_row));
+            next_index[a] += s.payload().len() as u64;
+            episodes += h.episodes;
+            return_sum += h.episode_return_sum;
+            length_sum += h.episode_length_sum;
+            files.audit(&AuditRow {
+                update,
+                actor: a,
+                policy_version: h.policy_version,
+                first_index: s.payload().first().map_or(0, |t| t.index),
+                last_index: s.payload().last().map_or(0, |t| t.index),
+                len: s.payload().len(),
+            })?;
+        }
+        drop(shares); // hand the shared-memory samples back to the actors
+        physics_steps += update_physics;
+        agent_steps += b as u64;
+
+        // ---- values for every state and every bootstrap state, in one pass
+        let n_rows = batch.log_probs.len();
+        let mut all_obs = std::mem::take(&mut batch.obs);
+        all_obs.extend_from_slice(&extra_obs);
+        let all_values = ppo.values(&all_obs);
+        all_obs.truncate(n_rows * r.obs_dim);
+        batch.obs = all_obs;
+        let (values, extra_values) = all_values.split_at(n_rows);
+        batch.advantages.clear();
+        batch.returns.clear();
+        for &(lo, hi, boot) in &share_bounds {
+            let next_values: Vec<f32> = (lo..hi)
+                .map(|t| match (ends[t], extra_of[t]) {
+                    (End::Truncated, Some(row)) => extra_values[row],
+                    _ if t + 1 < hi => values[t + 1],
+                    _ => extra_values[boot],
+                })
+                .collect();
+            let (adv, ret) = gae(&rewards[lo..hi], &values[lo..hi], &next_values, &ends[lo..hi], gamma, lambda);
+            batch.advantages.extend_from_slice(&adv);
+            batch.returns.extend_from_slice(&ret);
+        }
+        let explained_variance = explained_variance(values, &batch.returns);
+        let stats = ppo.update(&batch);
+        let update_s = t_update.elapsed().as_secs_f64();
+
+        // ---- broadcast
+        let last = update == r.total_updates;
+        // A skipped update keeps the old weights but still starts a new version, so the
+        // next batch is collected fresh and no actor waits forever.
+        version += 1;
+        if !last {
+            ports.publish(version, &ppo.policy_flat(), 0)?;
+        }
+        let episodic_return = if episodes > 0 { return_sum / f64::from(episodes) } else { f64::NAN };
+        if episodes > 0 {
+            recent_returns.push(episodic_return);
+        }
+        let wall_s = start.elapsed().as_secs_f64();
+        let row = MetricsRow {
+            update,
+            global_step: agent_steps,
+            physics_steps,
+            wall_s,
+            episodic_return,
+            episodic_length: if episodes > 0 { length_sum as f64 / f64::from(episodes) } else { f64::NAN },
+            episodes,
+            policy_loss: stats.policy_loss,
+            value_loss: stats.value_loss,
+            approx_kl: stats.approx_kl,
+            clipfrac: stats.clipfrac,
+            explained_variance,
+            sps: physics_steps as f64 / wall_s,
+            policy_version: version,
+            collect_s,
+            update_s,
+            skipped: stats.skipped,
+            rejected: rejections.malformed + rejections.stale + rejections.duplicate + rejections.out_of_order,
+        };
+        files.metrics(&row)?;
+        progress.show(&row, cfg.total_physics_steps);
+        if ports.interrupted() {
+            interrupted = true;
+            break;
+        }
+    }
+    progress.finish();
+    // Tell actors to stop; they exit when they read it.
+    ports.publish(version + 1, &ppo.policy_flat(), WEIGHTS_FLAG_STOP)?;
+    checkpoint::write_atomic(
+        &run_dir.join("checkpoint.json"),
+        &Checkpoint { task: cfg.task.name().to_owned(), obs_dim: r.obs_dim, act_dim: r.act_dim, version, updates: update, policy: ppo.policy_flat() },
+    )
+    .map_err(|source| TrainError::Io { what: "write checkpoint", path: run_dir.join("checkpoint.json"), source })?;
+    if let Some(a) = actors.as_mut() {
+        a.finish(Duration::from_secs(5));
+    }
+    let tail = recent_returns.len().div_ceil(10).max(1);
+    let final_return = if recent_returns.is_empty() {
+        f64::NAN
+    } else {
+        recent_returns[recent_returns.len().saturating_sub(tail)..].iter().sum::<f64>() / tail.min(recent_returns.len()) as f64
+    };
+    Ok(TrainSummary { run_dir, updates: update, physics_steps, final_return, wall_s: start.elapsed().as_secs_f64(), interrupted })
+}
+
+/// 1 − Var(returns − values) / Var(returns) (CleanRL's `losses/explained_variance`).
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let n = returns.len() as f64;
+    let mean = |x: &mut dyn Iterator<Item = f64>| x.sum::<f64>() / n;
+    let mr = mean(&mut returns.iter().map(|&x| f64::from(x)));
+    let var_r = mean(&mut returns.iter().map(|&x| (f64::from(x) - mr).powi(2)));
+    let diff: Vec<f64> = returns.iter().zip(values).map(|(&r, &v)| f64::from(r - v)).collect();
+    let md = diff.iter().sum::<f64>() / n;
+    let var_d = diff.iter().map(|d| (d - md).powi(2)).sum::<f64>() / n;
+    if var_r == 0.0 { f64::NAN } else { 1.0 - var_d / var_r }
+}
+
+/// The one live progress line.
+struct Progress {
+    tty: bool,
+    enabled: bool,
+    total_updates: u64,
+    last_print: Option<Instant>,
+}
+
+impl Progress {
+    fn new(enabled: bool, total_updates: u64) -> Self {
+        Progress { tty: std::io::stderr().is_terminal(), enabled, total_updates, last_print: None }
+    }
+
+    fn show(&mut self, row: &MetricsRow, budget: u64) {
+        if !self.enabled {
+            return;
+        }
+        let every = if self.tty { Duration::from_millis(200) } else { Duration::from_secs(5) };
+        let due = self.last_print.is_none_or(|t| t.elapsed() >= every) || row.update == self.total_updates;
+        if !due {
+            return;
+        }
+        self.last_print = Some(Instant::now());
+        let left = budget.saturating_sub(row.physics_steps) as f64;
+        let eta = if row.sps > 0.0 { left / row.sps } else { 0.0 };
+        let line = format!(
+            "update {}/{} | physics steps {} | {:.0} steps/s | return {:.2} | policy v{} | ETA {:.0}s",
+            row.update, self.total_updates, row.physics_steps, row.sps, row.episodic_return, row.policy_version, eta
+        );
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            let _ = write!(err, "\r\x1b[2K{line}");
+        } else {
+            let _ = writeln!(err, "{line}");
+        }
+        let _ = err.flush();
+    }
+
+    fn finish(&self) {
+        if self.enabled && self.tty {
+            let _ = writeln!(std::io::stderr());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::wire::MAX_OBS;
+
+    #[test]
+    fn explained_variance_is_one_for_perfect_values_and_zero_for_constant() {
+        let ret = [1.0, 2.0, 3.0, 4.0];
+        assert!((explained_variance(&ret, &ret) - 1.0).abs() < 1e-12);
+        assert!(explained_variance(&[2.5; 4], &ret).abs() < 1e-12);
+    }
+
+    #[test]
+    fn obs_capacity_fits_every_task() {
+        for t in common::config::Task::ALL {
+            assert!(t.obs_dim() <= MAX_OBS);
+        }
+    }
+}
