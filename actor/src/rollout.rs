@@ -106,10 +106,16 @@ impl<E: Env> Repeated<E> {
             reward = 0.0;
         }
         self.episode_return += f64::from(reward);
-        let step = AgentStep { reward, physics_steps: taken, terminated: terminated || faulty, truncated: truncated && !faulty };
+        let step = AgentStep {
+            reward,
+            physics_steps: taken,
+            terminated: terminated || faulty,
+            truncated: truncated && !faulty,
+        };
         if step.terminated || step.truncated {
             final_obs[..self.obs.len()].copy_from_slice(&self.obs);
-            let end = EpisodeEnd { episode_return: self.episode_return, physics_steps: self.episode_physics_steps as u64 };
+            let end =
+                EpisodeEnd { episode_return: self.episode_return, physics_steps: self.episode_physics_steps as u64 };
             self.env.reset(&mut self.rng);
             self.env.observe(&mut self.obs);
             self.episode_physics_steps = 0;

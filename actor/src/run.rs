@@ -7,16 +7,15 @@ use std::time::{Duration, Instant};
 use common::config::{Resolved, RunConfig, actor_seed};
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape, gaussian_log_prob};
 use common::wire::{
-    self, Capacity, FLAG_TERMINATED, FLAG_TRUNCATED, Ipc, MAX_OBS, RolloutHeader, ServiceNames, Transition,
+    self, Capacity, FLAG_TERMINATED, FLAG_TRUNCATED, MAX_OBS, RolloutHeader, ServiceNames, Transition,
     WEIGHTS_FLAG_STOP, WIRE_VERSION,
 };
-use iceoryx2::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use crate::task::{self as env, EnvError};
 use crate::rollout::Repeated;
+use crate::task::{self as env, EnvError};
 
 /// Where an actor process finds its run and who it is.
 #[derive(Debug, Clone)]
@@ -138,8 +137,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
 
     let names = ServiceNames::new(&args.run_id);
     let cap = Capacity { actors: cfg.actors };
-    let node_name = NodeName::new(&format!("dtppo-actor-{}", args.actor_id)).map_err(|e| ipc("node name")(&e))?;
-    let node = NodeBuilder::new().name(&node_name).create::<Ipc>().map_err(|e| ipc("node create")(&e))?;
+    let node = wire::node(&args.run_id, &format!("dtppo-actor-{}", args.actor_id))?;
     let rollout = wire::rollout_service(&node, &names, cap)?;
     let publisher = rollout
         .publisher_builder()
@@ -222,7 +220,8 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
             let (step, end) = stepper.step(&t.action[..r.act_dim], &mut final_obs);
             t.reward = step.reward;
             t.physics_steps = step.physics_steps;
-            t.flags = if step.terminated { FLAG_TERMINATED } else { 0 } | if step.truncated { FLAG_TRUNCATED } else { 0 };
+            t.flags =
+                if step.terminated { FLAG_TERMINATED } else { 0 } | if step.truncated { FLAG_TRUNCATED } else { 0 };
             if step.truncated {
                 t.final_obs = final_obs;
             }
@@ -244,14 +243,10 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
 
 /// Runs an environment without the learner: a policy (or random / zero actions) for a
 /// number of episodes; returns each episode's undiscounted return.
-pub fn evaluate(
-    r: &Resolved,
-    policy: EvalPolicy,
-    episodes: usize,
-    seed: u64,
-) -> Result<Vec<f64>, ActorError> {
+pub fn evaluate(r: &Resolved, policy: EvalPolicy, episodes: usize, seed: u64) -> Result<Vec<f64>, ActorError> {
     let environment = env::make(r.config.task, r.config.physics_dt_ms as f32 / 1000.0)?;
-    let mut stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, ChaCha8Rng::seed_from_u64(seed));
+    let mut stepper =
+        Repeated::new(environment, r.action_repeat, r.episode_physics_steps, ChaCha8Rng::seed_from_u64(seed));
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(7);
     let mut returns = Vec::with_capacity(episodes);

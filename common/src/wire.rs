@@ -161,6 +161,52 @@ impl ServiceNames {
     }
 }
 
+/// File-name prefix of every shared-memory object and file of run `run_id`
+/// (`dtppo_<fnv1a(run_id)>_`): runs never share an iceoryx2 domain, and what a killed run
+/// left behind can be found and removed by name.
+pub fn shm_prefix(run_id: &str) -> String {
+    format!("dtppo_{:016x}_", crate::config::fnv1a(run_id.as_bytes()))
+}
+
+/// The iceoryx2 configuration of run `run_id`: defaults with the run's own prefix.
+pub fn iceoryx_config(run_id: &str) -> Result<Config, ServiceError> {
+    let mut config = Config::default();
+    let prefix = shm_prefix(run_id);
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| fail(&prefix, e))?;
+    Ok(config)
+}
+
+/// Creates a node named `name` in run `run_id`'s iceoryx2 domain.
+pub fn node(run_id: &str, name: &str) -> Result<Node<Ipc>, ServiceError> {
+    let config = iceoryx_config(run_id)?;
+    let node_name = NodeName::new(name).map_err(|e| fail(name, e))?;
+    NodeBuilder::new().name(&node_name).config(&config).create::<Ipc>().map_err(|e| fail(name, e))
+}
+
+/// Removes every shared-memory object and iceoryx2 file of run `run_id` and returns how
+/// many were removed. Only call it when no process of the run is alive.
+pub fn remove_run_leftovers(run_id: &str) -> usize {
+    let prefix = shm_prefix(run_id);
+    let mut removed = 0;
+    let mut sweep = |dir: &std::path::Path| {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.flatten() {
+            let name = e.file_name();
+            if name.to_string_lossy().starts_with(&prefix) {
+                let p = e.path();
+                let ok = if p.is_dir() { std::fs::remove_dir_all(&p) } else { std::fs::remove_file(&p) };
+                removed += usize::from(ok.is_ok());
+            }
+        }
+    };
+    sweep(std::path::Path::new("/dev/shm"));
+    let root = Config::default().global.root_path().to_string();
+    for sub in ["", "nodes", "services"] {
+        sweep(&std::path::Path::new(&root).join(sub));
+    }
+    removed
+}
+
 /// Spare publisher/listener slots beyond the configured actors (restarts, a robot actor).
 pub const SPARE_PORTS: usize = 4;
 

@@ -186,8 +186,7 @@ impl Ports {
     fn open(run_id: &str, r: &Resolved, flat_len: usize) -> Result<Ports, TrainError> {
         let names = ServiceNames::new(run_id);
         let cap = Capacity { actors: r.config.actors };
-        let node_name = NodeName::new("dtppo-learner").map_err(|e| ipc("node name")(&e))?;
-        let node = NodeBuilder::new().name(&node_name).create::<Ipc>().map_err(|e| ipc("node create")(&e))?;
+        let node = wire::node(run_id, "dtppo-learner")?;
         let rollout_sub = wire::rollout_service(&node, &names, cap)?
             .subscriber_builder()
             .create()
@@ -498,6 +497,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     .map_err(|source| TrainError::Io { what: "write checkpoint", path: run_dir.join("checkpoint.json"), source })?;
     if let Some(a) = actors.as_mut() {
         a.finish(Duration::from_secs(5));
+        // Every process of the run is gone: remove what iceoryx2 keeps per domain.
+        drop(ports);
+        wire::remove_run_leftovers(&opts.run_id);
     }
     let tail = recent_returns.len().div_ceil(10).max(1);
     let final_return = if recent_returns.is_empty() {

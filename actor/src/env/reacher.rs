@@ -70,26 +70,62 @@ struct Scene {
     multibody: MultibodyIndex,
     /// Multibody link ids of link 0 and link 1.
     link_ids: [usize; 2],
+    /// Indices of the shoulder and elbow DoFs in the multibody's generalised vectors.
+    dofs: [usize; 2],
+    /// The arm's joint-space inertia, from the same mass properties rapier simulates.
+    inertia: ArmInertia,
+    /// Shoulder torque currently applied, N·m.
+    shoulder_torque: f32,
+}
+
+/// Joint-space mass matrix of the planar arm, M(q1) = [[a + 2b·cos q1, c + b·cos q1],
+/// [c + b·cos q1, c]] (kg·m²), from the links' mass properties.
+#[derive(Debug, Clone, Copy)]
+struct ArmInertia {
+    /// Inertia of link 0 about the shoulder plus the forearm's at the shoulder when q1 = ±π/2.
+    a: f32,
+    /// Upper-arm length times the forearm's first moment about the elbow.
+    b: f32,
+    /// Inertia of the forearm (link 1 and fingertip) about the elbow.
+    c: f32,
+}
+
+impl ArmInertia {
+    fn new(link0: &MassProperties, link1: &MassProperties) -> ArmInertia {
+        // z-inertia about a body's origin (its hinge): centre-of-mass inertia + parallel axis.
+        let about_hinge = |m: &MassProperties| {
+            m.reconstruct_inertia_matrix().z_axis.z
+                + m.mass() * (m.local_com.x * m.local_com.x + m.local_com.y * m.local_com.y)
+        };
+        let c = about_hinge(link1);
+        ArmInertia {
+            a: about_hinge(link0) + c + link1.mass() * LINK_LENGTH * LINK_LENGTH,
+            b: LINK_LENGTH * link1.mass() * link1.local_com.x,
+            c,
+        }
+    }
+
+    /// First row of M(q1): [M00, M01].
+    fn shoulder_row(&self, q1: f32) -> [f32; 2] {
+        let bc = self.b * q1.cos();
+        [self.a + 2.0 * bc, self.c + bc]
+    }
+
+    /// Generalised momentum of the shoulder DoF, i.e. the arm's angular momentum about z.
+    fn shoulder_momentum(&self, q1: f32, qd: [f32; 2]) -> f32 {
+        let [m00, m01] = self.shoulder_row(q1);
+        m00 * qd[0] + m01 * qd[1]
+    }
 }
 
 /// Mass properties of link 0 in its body frame (hinge at the origin, link along +x).
 fn link0_mass_properties() -> MassProperties {
-    MassProperties::from_capsule(
-        DENSITY,
-        Vector::ZERO,
-        Vector::new(LINK_LENGTH, 0.0, 0.0),
-        LINK_RADIUS,
-    )
+    MassProperties::from_capsule(DENSITY, Vector::ZERO, Vector::new(LINK_LENGTH, 0.0, 0.0), LINK_RADIUS)
 }
 
 /// Mass properties of link 1 plus the fingertip in link 1's body frame (elbow at the origin).
 fn link1_mass_properties() -> MassProperties {
-    let capsule = MassProperties::from_capsule(
-        DENSITY,
-        Vector::ZERO,
-        Vector::new(LINK_LENGTH, 0.0, 0.0),
-        LINK_RADIUS,
-    );
+    let capsule = MassProperties::from_capsule(DENSITY, Vector::ZERO, Vector::new(LINK_LENGTH, 0.0, 0.0), LINK_RADIUS);
     let tip = MassProperties::from_ball(DENSITY, TIP_RADIUS)
         .transform_by(&Pose::from_translation(Vector::new(TIP_OFFSET, 0.0, 0.0)));
     capsule + tip
@@ -108,6 +144,8 @@ fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
     // in accuracy of the free motion.
     params.num_solver_iterations = 1;
 
+    let link0_mprops = link0_mass_properties();
+    let link1_mprops = link1_mass_properties();
     let mut bodies = RigidBodySet::new();
     let colliders = ColliderSet::new();
     let mut multibody_joints = MultibodyJointSet::new();
@@ -115,16 +153,12 @@ fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
     let base = bodies.insert(RigidBodyBuilder::fixed());
     // Sleeping would freeze an arm at rest even when the next action pushes it; the scene is
     // two bodies, so there is nothing to save by letting it sleep.
-    let link0 = bodies.insert(
-        RigidBodyBuilder::dynamic()
-            .can_sleep(false)
-            .additional_mass_properties(link0_mass_properties()),
-    );
+    let link0 = bodies.insert(RigidBodyBuilder::dynamic().can_sleep(false).additional_mass_properties(link0_mprops));
     let link1 = bodies.insert(
         RigidBodyBuilder::dynamic()
             .translation(Vector::new(LINK_LENGTH, 0.0, 0.0))
             .can_sleep(false)
-            .additional_mass_properties(link1_mass_properties()),
+            .additional_mass_properties(link1_mprops),
     );
     for handle in [link0, link1] {
         // Without colliders the additional mass properties only land in the body's mass
@@ -143,31 +177,24 @@ fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
     let shoulder = multibody_joints
         .insert(base, link0, shoulder, true)
         .expect("a fixed base and a fresh dynamic body should form a multibody");
-    multibody_joints
-        .insert(link0, link1, elbow, true)
-        .expect("the elbow should extend the shoulder's multibody");
+    multibody_joints.insert(link0, link1, elbow, true).expect("the elbow should extend the shoulder's multibody");
     let _ = shoulder;
 
-    let link0_id = *multibody_joints
-        .rigid_body_link(link0)
-        .expect("link 0 should belong to the multibody");
-    let link1_id = *multibody_joints
-        .rigid_body_link(link1)
-        .expect("link 1 should belong to the multibody");
-    let multibody = multibody_joints
-        .get_multibody_mut(link0_id.multibody)
-        .expect("the arm's multibody should exist");
+    let link0_id = *multibody_joints.rigid_body_link(link0).expect("link 0 should belong to the multibody");
+    let link1_id = *multibody_joints.rigid_body_link(link1).expect("link 1 should belong to the multibody");
+    let multibody = multibody_joints.get_multibody_mut(link0_id.multibody).expect("the arm's multibody should exist");
     // The first forward kinematics collapses the free root onto the fixed base, leaving the two
     // hinge DoFs; then set the reset angles (coords start at 0, so the displacement is exact).
     multibody.forward_kinematics(&bodies, true);
     multibody.set_self_contacts_enabled(false);
-    let mut disp = [0.0; 2];
-    for (link_id, angle) in [(link0_id.id, q[0]), (link1_id.id, q[1])] {
-        let link = multibody
-            .link(link_id)
-            .expect("the arm's links should exist");
-        disp[link.assembly_id()] = angle;
+    let mut dofs = [0; 2];
+    for (dof, link_id) in dofs.iter_mut().zip([link0_id.id, link1_id.id]) {
+        *dof = multibody.link(link_id).expect("the arm's links should exist").assembly_id();
     }
+    debug_assert_eq!(multibody.ndofs(), 2, "the arm should have exactly its two hinge DoFs");
+    let mut disp = [0.0; 2];
+    disp[dofs[0]] = q[0];
+    disp[dofs[1]] = q[1];
     multibody.apply_displacements(&disp);
     multibody.forward_kinematics(&bodies, false);
     multibody.update_rigid_bodies(&mut bodies, true);
@@ -191,35 +218,28 @@ fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
         link1,
         multibody: link0_id.multibody,
         link_ids: [link0_id.id, link1_id.id],
+        dofs,
+        inertia: ArmInertia::new(&link0_mprops, &link1_mprops),
+        shoulder_torque: 0.0,
     }
 }
 
 impl Scene {
     fn multibody(&self) -> &Multibody {
-        self.multibody_joints
-            .get_multibody(self.multibody)
-            .expect("the arm's multibody should stay in the scene")
+        self.multibody_joints.get_multibody(self.multibody).expect("the arm's multibody should stay in the scene")
     }
 
     /// Joint angles [q0, q1] (rad, q0 continuous) and velocities [q0', q1'] (rad/s).
     fn joints(&self) -> ([f32; 2], [f32; 2]) {
         let mb = self.multibody();
         let velocities = mb.generalized_velocity();
-        let mut q = [0.0; 2];
-        let mut qd = [0.0; 2];
-        for (i, &id) in self.link_ids.iter().enumerate() {
-            let link = mb.link(id).expect("the arm's links should exist");
-            q[i] = link.joint().coords()[REVOLUTE_COORD];
-            qd[i] = velocities[link.assembly_id()];
-        }
-        (q, qd)
+        let angle = |id: usize| mb.link(id).expect("the arm's links should exist").joint().coords()[REVOLUTE_COORD];
+        ([angle(self.link_ids[0]), angle(self.link_ids[1])], [velocities[self.dofs[0]], velocities[self.dofs[1]]])
     }
 
     /// Fingertip centre in the arm's plane, m.
     fn fingertip(&self) -> [f32; 2] {
-        let tip = self.bodies[self.link1]
-            .position()
-            .transform_point(Vector::new(TIP_OFFSET, 0.0, 0.0));
+        let tip = self.bodies[self.link1].position().transform_point(Vector::new(TIP_OFFSET, 0.0, 0.0));
         [tip.x, tip.y]
     }
 
@@ -233,9 +253,57 @@ impl Scene {
         let link1 = &mut self.bodies[self.link1];
         link1.reset_torques(false);
         link1.add_torque(Vector::new(0.0, 0.0, torque[1]), false);
+        self.shoulder_torque = torque[0];
     }
 
+    /// Overwrites the joint velocities [q0', q1'], rad/s.
+    fn set_joint_velocities(&mut self, qd: [f32; 2]) {
+        let dofs = self.dofs;
+        let mb = self
+            .multibody_joints
+            .get_multibody_mut(self.multibody)
+            .expect("the arm's multibody should stay in the scene");
+        let mut velocities = mb.generalized_velocity_mut();
+        velocities[dofs[0]] = qd[0];
+        velocities[dofs[1]] = qd[1];
+    }
+
+    /// One physics step: a speculative elbow stop, rapier's step, then the shoulder-momentum
+    /// correction.
+    ///
+    /// Rapier's elbow limit only engages once the joint is already past it, so an elbow arriving
+    /// at 50 rad/s overshoots by up to v·dt = 0.1 rad before being pulled back. If the elbow is
+    /// inside its limit and would cross it within this step, an elbow-axis impulse first cuts
+    /// q1' to land exactly on the limit (an inelastic stop, like the limit itself); rapier's
+    /// limit still catches what the step's acceleration adds and pushes back an elbow that
+    /// starts outside (a reset may put it there).
+    ///
+    /// Rapier integrates the multibody's Coriolis terms linearly-implicitly, which bleeds
+    /// angular momentum (and energy) from a bent, spinning arm: ≈ 3 % of the angular momentum
+    /// over 5 s at 5 rad/s, ≈ 30 % at 20 rad/s with a 2 ms step, shrinking only linearly with
+    /// more substeps. The arm's angular momentum about the shoulder axis is the shoulder DoF's
+    /// generalised momentum p0 = M00·q0' + M01·q1', and only the shoulder torque changes it (the
+    /// base reacts through the axis; the elbow torque, limit and stop are internal). So after
+    /// the step q0' is set to restore p0 + τ0·dt exactly; q1' and the positions are rapier's.
     fn step(&mut self) {
+        let dt = self.params.dt;
+        let (q, mut qd) = self.joints();
+        let [m00, m01] = self.inertia.shoulder_row(q[1]);
+        let landing = q[1] + qd[1] * dt;
+        let stop = if q[1].abs() <= ELBOW_LIMIT && landing.abs() > ELBOW_LIMIT {
+            Some((ELBOW_LIMIT.copysign(landing) - q[1]) / dt)
+        } else {
+            None
+        };
+        if let Some(elbow_velocity) = stop {
+            // An impulse on the elbow DoF alone changes the velocities by M⁻¹·e1·λ, whose shoulder
+            // part is -M01/M00 times the elbow part: p0 is untouched.
+            let d_elbow = elbow_velocity - qd[1];
+            qd = [qd[0] - m01 / m00 * d_elbow, elbow_velocity];
+            self.set_joint_velocities(qd);
+        }
+        let momentum = m00 * qd[0] + m01 * qd[1] + self.shoulder_torque * dt;
+
         self.pipeline.step(
             Vector::ZERO,
             &self.params,
@@ -251,6 +319,10 @@ impl Scene {
             &(),
             &(),
         );
+
+        let (q, qd) = self.joints();
+        let [m00, m01] = self.inertia.shoulder_row(q[1]);
+        self.set_joint_velocities([(momentum - m01 * qd[1]) / m00, qd[1]]);
     }
 }
 
@@ -337,20 +409,11 @@ impl Reacher {
             .sum()
     }
 
-    /// Generalised momentum of the shoulder DoF: the arm's angular momentum about the z axis
-    /// through the shoulder, kg·m²/s (conserved when no torque acts).
+    /// The arm's angular momentum about the shoulder axis (the shoulder DoF's generalised
+    /// momentum), kg·m²/s, from the joint velocities after the last step.
     pub fn angular_momentum(&self) -> f32 {
-        [self.scene.link0, self.scene.link1]
-            .iter()
-            .map(|&h| {
-                let body = &self.scene.bodies[h];
-                let mprops = body.mass_properties();
-                let com = mprops.world_com;
-                let spin = (mprops.effective_angular_inertia() * body.angvel()).z;
-                let v = body.linvel();
-                spin + body.mass() * (com.x * v.y - com.y * v.x)
-            })
-            .sum()
+        let (q, qd) = self.scene.joints();
+        self.scene.inertia.shoulder_momentum(q[1], qd)
     }
 
     /// Φ = -100·|tip - target|.
@@ -376,14 +439,8 @@ impl Env for Reacher {
     }
 
     fn reset(&mut self, rng: &mut ChaCha8Rng) {
-        let target = [
-            rng.random_range(-TARGET_RANGE..=TARGET_RANGE),
-            rng.random_range(-TARGET_RANGE..=TARGET_RANGE),
-        ];
-        let q = [
-            rng.random_range(-RESET_ANGLE..RESET_ANGLE),
-            rng.random_range(-RESET_ANGLE..RESET_ANGLE),
-        ];
+        let target = [rng.random_range(-TARGET_RANGE..=TARGET_RANGE), rng.random_range(-TARGET_RANGE..=TARGET_RANGE)];
+        let q = [rng.random_range(-RESET_ANGLE..RESET_ANGLE), rng.random_range(-RESET_ANGLE..RESET_ANGLE)];
         self.reset_to(q, target);
     }
 
@@ -391,10 +448,8 @@ impl Env for Reacher {
         debug_assert_eq!(action.len(), ACT_DIM, "Reacher takes {ACT_DIM} actions");
         debug_assert!(action.iter().all(|a| a.is_finite()), "actions should be finite");
         self.action = [action[0], action[1]];
-        self.scene.set_joint_torques([
-            MAX_TORQUE * action[0].clamp(-1.0, 1.0),
-            MAX_TORQUE * action[1].clamp(-1.0, 1.0),
-        ]);
+        self.scene
+            .set_joint_torques([MAX_TORQUE * action[0].clamp(-1.0, 1.0), MAX_TORQUE * action[1].clamp(-1.0, 1.0)]);
     }
 
     fn step(&mut self) -> PhysicsStep {
@@ -409,18 +464,10 @@ impl Env for Reacher {
         let (q, qd) = self.scene.joints();
         let a = self.action;
         let power = (a[0] * VELOCITY_SCALE * qd[0]).abs() + (a[1] * VELOCITY_SCALE * qd[1]).abs();
-        let electricity =
-            (-ELECTRICITY_COST * power - STALL_TORQUE_COST * (a[0].abs() + a[1].abs())) * dt_scale;
-        let stuck = if (q[1] / ELBOW_LIMIT).abs() > STUCK_FRACTION {
-            -STUCK_JOINT_COST * dt_scale
-        } else {
-            0.0
-        };
+        let electricity = (-ELECTRICITY_COST * power - STALL_TORQUE_COST * (a[0].abs() + a[1].abs())) * dt_scale;
+        let stuck = if (q[1] / ELBOW_LIMIT).abs() > STUCK_FRACTION { -STUCK_JOINT_COST * dt_scale } else { 0.0 };
 
-        PhysicsStep {
-            reward: progress + electricity + stuck,
-            terminated: false,
-        }
+        PhysicsStep { reward: progress + electricity + stuck, terminated: false }
     }
 
     fn observe(&self, out: &mut [f32]) {
@@ -455,8 +502,8 @@ mod tests {
         let (h, r) = (LINK_LENGTH, LINK_RADIUS);
         let m_cyl = DENSITY * PI * r * r * h;
         let m_hemi = DENSITY * 2.0 / 3.0 * PI * r * r * r;
-        let i = m_cyl * (h * h / 12.0 + r * r / 4.0)
-            + 2.0 * m_hemi * (2.0 * r * r / 5.0 + h * h / 4.0 + 3.0 * h * r / 8.0);
+        let i =
+            m_cyl * (h * h / 12.0 + r * r / 4.0) + 2.0 * m_hemi * (2.0 * r * r / 5.0 + h * h / 4.0 + 3.0 * h * r / 8.0);
         (m_cyl + 2.0 * m_hemi, i)
     }
 
@@ -478,10 +525,7 @@ mod tests {
         let i_upper = ic + mc * half * half;
         let m11 = i_fore;
         let m01 = i_fore + LINK_LENGTH * first_moment * q1.cos();
-        let m00 = i_upper
-            + i_fore
-            + m_fore * LINK_LENGTH * LINK_LENGTH
-            + 2.0 * LINK_LENGTH * first_moment * q1.cos();
+        let m00 = i_upper + i_fore + m_fore * LINK_LENGTH * LINK_LENGTH + 2.0 * LINK_LENGTH * first_moment * q1.cos();
         [[m00, m01], [m01, m11]]
     }
 
@@ -561,10 +605,7 @@ mod tests {
             let m = mass_matrix(q1);
             let tau = [MAX_TORQUE * action[0], MAX_TORQUE * action[1]];
             let det = m[0][0] * m[1][1] - m[0][1] * m[0][1];
-            let want = [
-                (m[1][1] * tau[0] - m[0][1] * tau[1]) / det,
-                (m[0][0] * tau[1] - m[0][1] * tau[0]) / det,
-            ];
+            let want = [(m[1][1] * tau[0] - m[0][1] * tau[1]) / det, (m[0][0] * tau[1] - m[0][1] * tau[0]) / det];
             let scale = want[0].abs().max(want[1].abs());
             for i in 0..2 {
                 let got = qd[i] / DT;
@@ -579,29 +620,40 @@ mod tests {
         env.reset_to([0.0, 0.0], [0.0, 0.0]);
         let tip0 = env.fingertip();
         assert!((tip0[0] - 0.21).abs() < 1e-6 && tip0[1].abs() < 1e-6, "tip {tip0:?}");
-        env.set_action(&[1.0, 0.0]);
+        // Elbow torque holding the arm rigid (see the test above), so the whole arm turns.
+        let m = mass_matrix(0.0);
+        env.set_action(&[1.0, m[0][1] / m[0][0]]);
         for _ in 0..50 {
             env.step();
         }
         assert!(env.joint_angles()[0] > 0.0 && env.joint_velocities()[0] > 0.0);
-        assert!(env.fingertip()[1] > 0.0);
+        assert!(env.joint_angles()[1].abs() < 1e-3);
+        assert!(env.fingertip()[1] > 0.0, "tip {:?}", env.fingertip());
     }
 
     #[test]
     fn elbow_stays_within_its_limit_under_full_torque() {
         let mut worst: f32 = 0.0;
-        for action in [[1.0, 1.0], [-1.0, 1.0], [1.0, -1.0], [0.0, -1.0], [3.0, 2.0]] {
-            let mut env = Reacher::new(DT);
-            env.reset_to([0.0, 0.0], [0.0, 0.0]);
-            env.set_action(&action);
-            for _ in 0..(2.0 / DT) as usize {
-                env.step();
-                worst = worst.max(env.joint_angles()[1].abs() - ELBOW_LIMIT);
-                if env.joint_angles()[1].abs() > ELBOW_LIMIT { println!("{action:?} q {:?} qd {:?}", env.joint_angles(), env.joint_velocities()); }
+        let full = [-1.0, 0.0, 1.0];
+        for a0 in full {
+            for a1 in [-1.0, 1.0] {
+                for q in [[0.0, 0.0], [1.0, -2.0], [-1.0, 2.0], [0.0, 2.9]] {
+                    let mut env = Reacher::new(DT);
+                    env.reset_to(q, [0.0, 0.0]);
+                    env.set_action(&[a0, a1]);
+                    let mut reached: f32 = 0.0;
+                    for _ in 0..(2.0 / DT) as usize {
+                        env.step();
+                        let q1 = env.joint_angles()[1].abs();
+                        reached = reached.max(q1);
+                        worst = worst.max(q1 - ELBOW_LIMIT);
+                    }
+                    // The check is only meaningful if the elbow actually reaches its limit.
+                    assert!(reached > ELBOW_LIMIT - 0.01, "a {:?} q {q:?}: max |q1| {reached}", [a0, a1]);
+                }
             }
-            let q1 = env.joint_angles()[1];
-            assert!(q1.abs() > 2.9, "action {action:?}: the elbow should end at its limit, q1 {q1}");
         }
+        println!("worst elbow overshoot {worst} rad");
         assert!(worst <= 0.02, "the elbow passed its limit by {worst} rad");
     }
 
@@ -630,17 +682,7 @@ mod tests {
             LINK_LENGTH * q[0].cos() + TIP_OFFSET * (q[0] + q[1]).cos(),
             LINK_LENGTH * q[0].sin() + TIP_OFFSET * (q[0] + q[1]).sin(),
         ];
-        let want = [
-            t[0],
-            t[1],
-            tip[0] - t[0],
-            tip[1] - t[1],
-            q[0].cos(),
-            q[0].sin(),
-            0.0,
-            q[1] / 3.0,
-            0.0,
-        ];
+        let want = [t[0], t[1], tip[0] - t[0], tip[1] - t[1], q[0].cos(), q[0].sin(), 0.0, q[1] / 3.0, 0.0];
         let got = obs(&env);
         for i in 0..OBS_DIM {
             assert!((got[i] - want[i]).abs() < 1e-5, "obs[{i}] {} vs {}", got[i], want[i]);
@@ -657,17 +699,8 @@ mod tests {
             LINK_LENGTH * q[0].sin() + TIP_OFFSET * (q[0] + q[1]).sin(),
         ];
         let got = obs(&env);
-        let want = [
-            t[0],
-            t[1],
-            tip[0] - t[0],
-            tip[1] - t[1],
-            q[0].cos(),
-            q[0].sin(),
-            0.1 * qd[0],
-            q[1] / 3.0,
-            0.1 * qd[1],
-        ];
+        let want =
+            [t[0], t[1], tip[0] - t[0], tip[1] - t[1], q[0].cos(), q[0].sin(), 0.1 * qd[0], q[1] / 3.0, 0.1 * qd[1]];
         for i in 0..OBS_DIM {
             assert!((got[i] - want[i]).abs() < 1e-5, "obs[{i}] {} vs {}", got[i], want[i]);
         }
@@ -692,47 +725,68 @@ mod tests {
                 - 0.01 * (a[0].abs() + a[1].abs()))
                 * DT
                 / 0.016;
-            let want = -100.0 * (d - d_prev) + electricity;
-            println!("r {r} want {want} d {d} dprev {d_prev} qd {qd:?}");
+            let stuck = if env.joint_angles()[1].abs() > 0.99 * 3.0 { -0.1 * DT / 0.016 } else { 0.0 };
+            let want = -100.0 * (d - d_prev) + electricity + stuck;
             assert!((r - want).abs() < 1e-4, "reward {r} vs {want}");
             d_prev = d;
         }
     }
 
+    /// Angular momentum about the shoulder and kinetic energy from the textbook mass matrix.
+    fn momentum_energy(env: &Reacher) -> (f32, f32) {
+        let (q, qd) = (env.joint_angles(), env.joint_velocities());
+        let m = mass_matrix(q[1]);
+        let l = m[0][0] * qd[0] + m[0][1] * qd[1];
+        let e = 0.5 * (m[0][0] * qd[0] * qd[0] + 2.0 * m[0][1] * qd[0] * qd[1] + m[1][1] * qd[1] * qd[1]);
+        (l, e)
+    }
+
     #[test]
-    fn angular_momentum_is_conserved_without_torque() {
+    fn angular_momentum_follows_the_shoulder_torque_and_is_conserved_without_it() {
         let mut env = Reacher::new(DT);
         env.reset_to([0.3, 1.0], [0.0, 0.0]);
-        // Spin both joints up, then coast.
+        // Spin up with both torques: only the shoulder's changes the angular momentum.
         env.set_action(&[1.0, -1.0]);
-        for _ in 0..100 {
+        let spin_up = 100;
+        for _ in 0..spin_up {
             env.step();
         }
+        let (l0, _) = momentum_energy(&env);
+        let want = MAX_TORQUE * DT * spin_up as f32;
+        assert!(((l0 - want) / want).abs() < 1e-3, "L {l0} vs τ·t {want} kg·m²/s");
+        assert!((env.angular_momentum() - l0).abs() < 1e-3 * l0);
+        // Coast for 5 s: the elbow flails and hits its limits, the momentum stays.
         env.set_action(&[0.0, 0.0]);
-        env.step();
-        let l0 = env.angular_momentum();
         let mut worst: f32 = 0.0;
+        let mut elbow_hits = 0;
         for _ in 0..(5.0 / DT) as usize {
             env.step();
-            worst = worst.max(((env.angular_momentum() - l0) / l0).abs());
+            worst = worst.max(((momentum_energy(&env).0 - l0) / l0).abs());
+            elbow_hits += usize::from(env.joint_angles()[1].abs() > ELBOW_LIMIT - 1e-3);
         }
         println!("angular momentum {l0} kg·m²/s, worst relative drift over 5 s {worst}");
-        {
-            let mut env = Reacher::new(DT);
-            env.reset_to([0.3, 1.0], [0.0, 0.0]);
-            env.set_action(&[1.0, -1.0]);
-            for _ in 0..100 { env.step(); }
-            env.set_action(&[0.0, 0.0]);
-            for k in 0..2500 {
-                env.step();
-                let (q, qd) = (env.joint_angles(), env.joint_velocities());
-                let m = mass_matrix(q[1]);
-                let l = m[0][0]*qd[0] + m[0][1]*qd[1];
-                let e = 0.5*(m[0][0]*qd[0]*qd[0] + 2.0*m[0][1]*qd[0]*qd[1] + m[1][1]*qd[1]*qd[1]);
-                if k % 100 == 0 { println!("k {k} q {q:?} qd {qd:?} L {l} E {e} Lrb {}", env.angular_momentum()); }
-            }
-        }
+        assert!(elbow_hits > 0, "the coast should exercise the elbow limit");
         assert!(worst < 0.01, "angular momentum drifted by {worst}");
+    }
+
+    #[test]
+    fn free_motion_keeps_its_energy() {
+        // Within the elbow limits (which are inelastic), torque-free motion should keep its
+        // kinetic energy; rapier's implicit Coriolis terms still bleed a little from the elbow.
+        for (q, qd) in [([0.0, 0.0], [20.0, 0.0]), ([0.0, 0.5], [20.0, 0.0]), ([0.0, 0.5], [5.0, -10.0])] {
+            let mut env = Reacher::new(DT);
+            env.reset_to(q, [0.0, 0.0]);
+            env.scene.set_joint_velocities(qd);
+            let (_, e0) = momentum_energy(&env);
+            let mut worst: f32 = 0.0;
+            for _ in 0..(5.0 / DT) as usize {
+                env.step();
+                assert!(env.joint_angles()[1].abs() < ELBOW_LIMIT - 0.1);
+                worst = worst.max(((momentum_energy(&env).1 - e0) / e0).abs());
+            }
+            println!("q {q:?} q' {qd:?}: worst relative energy drift over 5 s {worst}");
+            assert!(worst < 0.05, "q {q:?} q' {qd:?}: energy drifted by {worst}");
+        }
     }
 
     fn run_episode(env: &mut Reacher, seed: u64) -> Vec<u32> {

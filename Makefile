@@ -1,0 +1,43 @@
+# Thin wrappers over cargo; logic lives in Rust. `make run` and `make test` are the two
+# commands a fresh machine needs.
+CARGO   ?= cargo
+TASK    ?= reacher
+DT_MS   ?= 16
+ACTORS  ?= 2
+STEPS   ?= 5000000
+SEED    ?= 1
+SCHEME  ?= dt-aware
+ARGS    ?=
+BIN     := target/release
+
+.PHONY: build run test bench fmt check clean clean-shm hparams
+
+build:
+	$(CARGO) build --release --bins
+
+## Train: one learner plus ACTORS actors (Ctrl-C stops every process it started).
+run: build
+	$(BIN)/learner run --task $(TASK) --cycle-time-ms $(DT_MS) --actors $(ACTORS) \
+		--total-physics-steps $(STEPS) --seed $(SEED) --scheme $(SCHEME) $(ARGS)
+
+## Resolved b, m, γ, λ under every scheme at DT_MS.
+hparams: build
+	$(BIN)/learner hparams --task $(TASK) --cycle-time-ms $(DT_MS)
+
+## Every test: unit tests beside the code and the cross-process tests in tests/.
+test:
+	$(CARGO) test --release --workspace
+
+fmt:
+	$(CARGO) fmt --all
+
+check:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
+
+## Remove the iceoryx2 shared memory and files a killed run left behind.
+clean-shm:
+	rm -f /dev/shm/iox2_* ; rm -rf /tmp/iceoryx2
+
+clean:
+	$(CARGO) clean

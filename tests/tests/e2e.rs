@@ -1,0 +1,165 @@
+//! One learner and its actors: batch sizes, completeness, order and versions.
+
+use std::time::Duration;
+
+use dtppo_tests::{Csv, Scratch, meta, run_bounded};
+
+use crate::learner_run;
+
+const LIMIT: Duration = Duration::from_secs(600);
+
+/// Checks the audit trail of a finished run against its resolved config.
+fn check_run(s: &Scratch, actors: usize) {
+    let dir = s.run_dir();
+    let m = meta(&dir);
+    let b = m["resolved"]["hp"]["batch_size"].as_u64().expect("b_δt in meta.json") as usize;
+    let updates = m["resolved"]["total_updates"].as_u64().expect("updates in meta.json") as usize;
+    let audit = Csv::read(&dir.join("batches.csv"));
+    let col = |name| audit.col(name);
+    let (upd, actor, ver, first, last, len) =
+        (col("update"), col("actor"), col("policy_version"), col("first_index"), col("last_index"), col("len"));
+    assert_eq!(audit.rows.len(), updates * actors, "one share per actor per update");
+    let mut next = vec![0f64; actors];
+    for u in 1..=updates {
+        let rows: Vec<usize> = (0..audit.rows.len()).filter(|&i| upd[i] as usize == u).collect();
+        assert_eq!(rows.len(), actors, "update {u}: every actor contributed once");
+        let total: f64 = rows.iter().map(|&i| len[i]).sum();
+        assert_eq!(total as usize, b, "update {u} consumed exactly b_δt transitions");
+        for &i in &rows {
+            let a = actor[i] as usize;
+            assert_eq!(ver[i] as usize, u, "update {u}: actor {a}'s share was collected with the current version");
+            assert_eq!(first[i], next[a], "update {u}: actor {a}'s share continues where the last ended");
+            assert_eq!(last[i] - first[i] + 1.0, len[i], "update {u}: actor {a}'s share is complete");
+            next[a] = last[i] + 1.0;
+        }
+    }
+    let metrics = Csv::read(&dir.join("metrics.csv"));
+    assert_eq!(metrics.rows.len(), updates);
+    let versions = metrics.col("policy_version");
+    for (i, v) in versions.iter().enumerate() {
+        assert_eq!(*v as usize, i + 2, "policy version advances by one per update");
+    }
+    assert!(metrics.col("rejected_samples").iter().all(|&r| r == 0.0), "no sample was rejected");
+    let gs = metrics.col("global_step");
+    assert_eq!(*gs.last().expect("rows"), (updates * b) as f64);
+    let ckpt = common::policy::PolicyCheckpoint::read(&dir.join("checkpoint.json")).expect("final checkpoint");
+    assert_eq!(ckpt.updates as usize, updates);
+    assert!(ckpt.flat_policy().is_some());
+}
+
+#[test]
+fn two_actors_fill_every_batch_exactly_in_order() {
+    let s = Scratch::new("e2e16");
+    // δt = 16 ms: b = 2000; 4 updates.
+    let out = run_bounded(learner_run(&s, &["--total-physics-steps", "64000", "--actors", "2"]), LIMIT);
+    assert!(out.status.success(), "learner failed: {}", String::from_utf8_lossy(&out.stderr));
+    check_run(&s, 2);
+}
+
+#[test]
+fn uneven_shares_at_a_small_cycle_time() {
+    let s = Scratch::new("e2e4");
+    // δt = 4 ms under dt-aware with b = 300 at δt0: b_δt = 1200, split 400/400/400 — and
+    // 3 actors at b = 301·4 = 1204 (402/401/401) to exercise uneven shares.
+    let out = run_bounded(
+        learner_run(
+            &s,
+            &[
+                "--cycle-time-ms", "4", "--batch-size", "301", "--minibatch-size", "43", "--actors", "3",
+                "--total-physics-steps", "14448",
+            ],
+        ),
+        LIMIT,
+    );
+    assert!(out.status.success(), "learner failed: {}", String::from_utf8_lossy(&out.stderr));
+    let m = meta(&s.run_dir());
+    assert_eq!(m["resolved"]["hp"]["batch_size"], 1204);
+    check_run(&s, 3);
+}
+
+#[test]
+fn hparams_prints_every_scheme_as_json() {
+    let mut c = std::process::Command::new(crate::LEARNER);
+    c.current_dir(dtppo_tests::repo_root()).args(["hparams", "--cycle-time-ms", "2", "--json"]);
+    let out = run_bounded(c, LIMIT);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON output");
+    let rows = v.as_array().expect("array");
+    assert_eq!(rows.len(), 4);
+    let aware = rows.iter().find(|r| r["scheme"] == "dt-aware").expect("dt-aware row");
+    assert_eq!((aware["batch_size"].as_u64(), aware["minibatch_size"].as_u64()), (Some(16000), Some(400)));
+    let exp = rows.iter().find(|r| r["scheme"] == "dt-aware-always-exp").expect("always-exp row");
+    assert!((exp["gamma"].as_f64().expect("γ") - 0.99f64.powf(0.125)).abs() < 1e-12);
+}
+
+#[test]
+fn bad_flags_are_refused_before_anything_starts() {
+    let s = Scratch::new("badflag");
+    let out = run_bounded(learner_run(&s, &["--cycle-time-ms", "5"]), LIMIT);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("cycle_time_ms") && err.contains("whole multiple"), "{err}");
+    assert!(!s.run_dir().exists(), "nothing was started");
+}
+
+/// Shared-memory objects and iceoryx2 files of run `run_id` still on the machine.
+fn leftovers(run_id: &str) -> Vec<String> {
+    let prefix = common::wire::shm_prefix(run_id);
+    let mut found = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                let n = e.file_name().to_string_lossy().into_owned();
+                if n.starts_with(&prefix) {
+                    found.push(format!("{dir}/{n}"));
+                }
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn a_finished_run_leaves_no_shared_memory() {
+    let s = Scratch::new("clean");
+    let out = run_bounded(learner_run(&s, &["--total-physics-steps", "16000"]), LIMIT);
+    assert!(out.status.success(), "learner failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(leftovers(&s.run_id), Vec::<String>::new());
+}
+
+#[test]
+fn ctrl_c_stops_every_process_and_leaves_no_shared_memory() {
+    use std::os::unix::process::CommandExt;
+    let s = Scratch::new("sigint");
+    let mut c = learner_run(&s, &["--total-physics-steps", "100000000"]);
+    c.process_group(0).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    let child = c.spawn().expect("learner should start");
+    let mut g = dtppo_tests::Guard(child);
+    let pgid = g.0.id();
+    // Wait until training is under way (two updates in the metrics).
+    let metrics = s.run_dir().join("metrics.csv");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 3 {
+        assert!(start.elapsed() < LIMIT, "training never started");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // What a terminal's Ctrl-C does: SIGINT to the whole foreground process group.
+    let kill = std::process::Command::new("kill").args(["-INT", "--", &format!("-{pgid}")]).status();
+    assert!(kill.expect("kill should run").success());
+    let status = loop {
+        if let Some(st) = g.0.try_wait().expect("waitable") {
+            break st;
+        }
+        assert!(start.elapsed() < LIMIT, "learner did not stop on SIGINT");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(status.code(), Some(130), "interrupted exit code");
+    // No process of the group is left.
+    let alive = std::process::Command::new("kill")
+        .args(["-0", "--", &format!("-{pgid}")])
+        .stderr(std::process::Stdio::null())
+        .status();
+    assert!(!alive.expect("kill should run").success(), "a process of the run survived");
+    assert!(s.run_dir().join("checkpoint.json").exists(), "a checkpoint is written on interrupt");
+    assert_eq!(leftovers(&s.run_id), Vec::<String>::new());
+}
