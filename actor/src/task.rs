@@ -16,7 +16,7 @@ pub enum EnvError {
 pub fn make(task: Task, physics_dt_s: f32) -> Result<Box<dyn Env>, EnvError> {
     match task {
         Task::Reacher => Ok(Box::new(Reacher::new(physics_dt_s))),
-        Task::DoublePendulum => Err(EnvError::Unsupported(task.name())),
+        Task::DoublePendulum | Task::UrReacher2 => Err(EnvError::Unsupported(task.name())),
     }
 }
 

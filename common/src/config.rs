@@ -17,29 +17,35 @@ pub enum Task {
     Reacher,
     /// Inverted double pendulum on a cart (physics step 4 ms).
     DoublePendulum,
+    /// A real (or emulated) UR5 reaching with joints 1 and 2 over RTDE (robot cycle 10 ms).
+    UrReacher2,
 }
 
 impl Task {
     /// Every task.
-    pub const ALL: [Task; 2] = [Task::Reacher, Task::DoublePendulum];
+    pub const ALL: [Task; 3] = [Task::Reacher, Task::DoublePendulum, Task::UrReacher2];
 
     /// The name used in configs and flags.
     pub fn name(self) -> &'static str {
         match self {
             Task::Reacher => "reacher",
             Task::DoublePendulum => "double-pendulum",
+            Task::UrReacher2 => "ur-reacher-2",
         }
     }
 
     /// Observation size.
     pub fn obs_dim(self) -> usize {
-        9
+        match self {
+            Task::Reacher | Task::DoublePendulum => 9,
+            Task::UrReacher2 => 8,
+        }
     }
 
     /// Action size.
     pub fn act_dim(self) -> usize {
         match self {
-            Task::Reacher => 2,
+            Task::Reacher | Task::UrReacher2 => 2,
             Task::DoublePendulum => 1,
         }
     }

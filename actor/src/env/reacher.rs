@@ -762,7 +762,7 @@ mod tests {
         for _ in 0..(5.0 / DT) as usize {
             env.step();
             worst = worst.max(((momentum_energy(&env).0 - l0) / l0).abs());
-            elbow_hits += usize::from(env.joint_angles()[1].abs() > ELBOW_LIMIT - 1e-3);
+            elbow_hits += usize::from(env.joint_angles()[1].abs() > ELBOW_LIMIT - 1e-4);
         }
         println!("angular momentum {l0} kg·m²/s, worst relative drift over 5 s {worst}");
         assert!(elbow_hits > 0, "the coast should exercise the elbow limit");
