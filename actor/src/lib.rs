@@ -1,7 +1,9 @@
 //! dtppo actor: steps environments at their physics step, repeats actions for the cycle
-//! time, and writes rollouts straight into iceoryx2 shared memory for the learner.
+//! time, and writes rollouts straight into iceoryx2 shared memory for the learner; the
+//! robot module drives a real or emulated UR5 over RTDE.
 pub mod cli;
 pub mod env;
+pub mod robot;
 pub mod rollout;
 pub mod run;
 pub mod task;

@@ -830,7 +830,7 @@ mod tests {
     #[test]
     #[ignore = "benchmark; prints sample-epochs/s"]
     fn bench_sample_epochs_per_second() {
-        for (b, m) in [(400, 100)] {
+        for (b, m) in [(2000, 50), (16000, 400)] {
             let sps = throughput(b, m);
             println!("ppo update b={b} m={m} epochs=10: {sps:.0} sample-epochs/s");
         }

@@ -13,3 +13,4 @@ pub const ACTOR: &str = env!("CARGO_BIN_EXE_dtppo-actor");
 pub fn learner_run(s: &dtppo_tests::Scratch, extra: &[&str]) -> Command {
     dtppo_tests::learner_run_with(LEARNER, ACTOR, s, extra)
 }
+mod robot;

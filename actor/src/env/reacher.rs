@@ -763,8 +763,10 @@ mod tests {
             env.step();
             worst = worst.max(((momentum_energy(&env).0 - l0) / l0).abs());
             elbow_hits += usize::from(env.joint_angles()[1].abs() > ELBOW_LIMIT - 1e-4);
+            if elbow_hits == 0 && env.joint_angles()[1].abs() > 2.8 { println!("DBG {:?} {:?}", env.joint_angles(), env.joint_velocities()); }
         }
         println!("angular momentum {l0} kg·m²/s, worst relative drift over 5 s {worst}");
+        println!("DBG hits {elbow_hits} q {:?}", env.joint_angles());
         assert!(elbow_hits > 0, "the coast should exercise the elbow limit");
         assert!(worst < 0.01, "angular momentum drifted by {worst}");
     }

@@ -1,0 +1,1 @@
+//! Robot actor against the UR5 emulator.
