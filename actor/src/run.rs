@@ -8,7 +8,7 @@ use common::config::{Resolved, RunConfig, actor_seed};
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape, gaussian_log_prob};
 use common::wire::{
     self, Capacity, FLAG_TERMINATED, FLAG_TRUNCATED, MAX_OBS, RolloutHeader, ServiceNames, Transition,
-    WEIGHTS_FLAG_STOP, WIRE_VERSION,
+    WEIGHTS_FLAG_STOP, WIRE_VERSION, WeightsHeader,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -116,6 +116,28 @@ impl Sampler {
     }
 }
 
+/// What differs between the learner's weights header and this actor's run, if anything.
+pub fn attach_mismatch(h: &WeightsHeader, r: &Resolved) -> Option<String> {
+    let mut diffs = Vec::new();
+    if h.wire_version != WIRE_VERSION {
+        diffs.push(format!("wire version: learner {}, actor {WIRE_VERSION}", h.wire_version));
+    }
+    let learner_task = wire::task_from_code(h.task).map_or("unknown", |t| t.name());
+    if learner_task != r.config.task.name() {
+        diffs.push(format!("task: learner {learner_task}, actor {}", r.config.task.name()));
+    }
+    if h.obs_dim as usize != r.obs_dim {
+        diffs.push(format!("observation size: learner {}, actor {}", h.obs_dim, r.obs_dim));
+    }
+    if h.act_dim as usize != r.act_dim {
+        diffs.push(format!("action size: learner {}, actor {}", h.act_dim, r.act_dim));
+    }
+    if diffs.is_empty() && h.config_hash != r.config_hash {
+        diffs.push(format!("config hash: learner {:016x}, actor {:016x} (a setting differs)", h.config_hash, r.config_hash));
+    }
+    (!diffs.is_empty()).then(|| diffs.join("; "))
+}
+
 /// Runs one actor until the learner stops the run, a signal arrives or an error occurs.
 pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     let r = load_run_config(&args.run_dir)?;
@@ -157,6 +179,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
         .map_err(|e| ipc("weights listener")(&e))?;
     tracing::info!(actor = args.actor_id, share, seed, "actor attached");
 
+    let incarnation = incarnation_id();
     let mut version = 0u64;
     let mut next_index = 0u64;
     let mut final_obs = [0f32; MAX_OBS];
@@ -167,11 +190,8 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
             let mut newest = None;
             while let Some(sample) = weights_sub.receive().map_err(|e| ipc("weights receive")(&e))? {
                 let h = *sample.user_header();
-                if h.wire_version != WIRE_VERSION || h.config_hash != r.config_hash {
-                    return Err(ActorError::Mismatch(format!(
-                        "wire version {} (mine {WIRE_VERSION}), config hash {:016x} (mine {:016x})",
-                        h.wire_version, h.config_hash, r.config_hash
-                    )));
+                if let Some(diff) = attach_mismatch(&h, &r) {
+                    return Err(ActorError::Mismatch(diff));
                 }
                 if h.flags & WEIGHTS_FLAG_STOP != 0 {
                     return Ok(ActorExit::Stopped);
@@ -210,6 +230,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
             len: share as u32,
             obs_dim: r.obs_dim as u32,
             act_dim: r.act_dim as u32,
+            incarnation,
             ..RolloutHeader::default()
         };
         for slot in sample.payload_mut().iter_mut() {
@@ -233,12 +254,19 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
             slot.write(t);
         }
         header.bootstrap_obs[..r.obs_dim].copy_from_slice(stepper.obs());
+        header.nonfinite_resets = stepper.nonfinite_resets();
         *sample.user_header_mut() = header;
         // SAFETY: the loop above wrote every element of the slice.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| ipc("rollout send")(&e))?;
         rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
     }
+}
+
+/// A number unique to this process (pid and start time), sent with every share.
+pub fn incarnation_id() -> u64 {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    (u64::from(std::process::id()) << 32) ^ nanos
 }
 
 /// Runs an environment without the learner: a policy (or random / zero actions) for a

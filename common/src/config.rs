@@ -459,6 +459,67 @@ mod tests {
         assert!(t.contains("gama") && t.contains("gamma"), "{t}");
     }
 
+    /// Malformed configs and flags: each is refused with a message naming the field, the
+    /// value and what is allowed (the substrings every message must hold).
+    #[test]
+    fn malformed_config_table() {
+        let base = REACHER_TOML;
+        let replace = |key: &str, value: &str| -> String {
+            base.lines()
+                .map(|l| if l.split('=').next().map(str::trim) == Some(key) { format!("{key} = {value}") } else { l.to_owned() })
+                .collect::<Vec<_>>()
+                .join("\n")
+        };
+        let drop_key = |key: &str| -> String {
+            base.lines().filter(|l| l.split('=').next().map(str::trim) != Some(key)).collect::<Vec<_>>().join("\n")
+        };
+        let cases: Vec<(&str, String, Vec<&str>)> = vec![
+            ("unknown key", format!("{base}\nbatchsize = 3\n"), vec!["batchsize", "unknown field", "batch_size"]),
+            ("wrong type", replace("batch_size", "\"big\""), vec!["batch_size", "big", "expected usize"]),
+            ("missing field", drop_key("gamma"), vec!["missing field", "gamma"]),
+            ("δt not a multiple", replace("cycle_time_ms", "5.0"), vec!["cycle_time_ms", "5", "whole multiple of physics_dt_ms = 2"]),
+            ("δt below the physics step", replace("cycle_time_ms", "1.0"), vec!["cycle_time_ms", "1", "at least the physics step"]),
+            ("m > b", replace("minibatch_size", "2001"), vec!["minibatch_size", "2001", "1 to batch_size = 2000"]),
+            ("zero actors", replace("actors", "0"), vec!["actors", "0", "from 1 to"]),
+            ("too many actors", replace("actors", "65"), vec!["actors", "65", "from 1 to 64"]),
+            ("γ = 0", replace("gamma", "0.0"), vec!["gamma", "0", "(0, 1]"]),
+            ("λ > 1", replace("gae_lambda", "1.01"), vec!["gae_lambda", "1.01", "(0, 1]"]),
+            ("negative budget", replace("total_physics_steps", "-10"), vec!["total_physics_steps", "-10"]),
+            ("zero budget", replace("total_physics_steps", "0"), vec!["total_physics_steps", "0", "≥ 1"]),
+            ("unknown task", replace("task", "\"cartpole\""), vec!["cartpole", "reacher", "double-pendulum"]),
+            ("unknown scheme", replace("scheme", "\"aware\""), vec!["aware", "dt-aware", "dt-aware-always-exp"]),
+            ("unknown truncation", replace("truncation", "\"drop\""), vec!["drop", "bootstrap", "paper"]),
+            ("zero batch", replace("batch_size", "0"), vec!["batch_size", "0", "≥ 1"]),
+            ("zero epochs", replace("epochs", "0"), vec!["epochs", "0", "≥ 1"]),
+            ("negative learning rate", replace("learning_rate", "-0.1"), vec!["learning_rate", "-0.1", "> 0"]),
+            ("episode not whole", replace("episode_s", "2.4001"), vec!["episode_s", "2.4001", "whole multiple"]),
+            ("zero physics step", replace("physics_dt_ms", "0.0"), vec!["physics_dt_ms", "0", "> 0"]),
+            ("not TOML", "task = ".to_owned(), vec!["invalid config"]),
+            ("actors above b_δt", format!("{}\n", replace("batch_size", "4").replace("minibatch_size = 50", "minibatch_size = 2").replace("actors = 2", "actors = 8")), vec!["actors", "8", "b_δt = 4"]),
+        ];
+        assert!(cases.len() >= 15);
+        for (what, text, needles) in cases {
+            let r = RunConfig::from_toml_str(&text, "case.toml", &Overrides::default()).and_then(|c| c.resolve());
+            let msg = match r {
+                Ok(_) => panic!("{what}: accepted"),
+                Err(e) => e.to_string(),
+            };
+            for n in needles {
+                assert!(msg.contains(n), "{what}: message {msg:?} lacks {n:?}");
+            }
+        }
+        // An unreadable file names the path.
+        let e = RunConfig::load(Path::new("/nonexistent/dtppo.toml"), &Overrides::default()).expect_err("missing file");
+        assert!(e.to_string().contains("/nonexistent/dtppo.toml"), "{e}");
+        // A flag for an unknown key names the key and the allowed keys.
+        let mut o = Overrides::default();
+        o.set_raw("batchsize=3").expect("syntax is fine");
+        let e = RunConfig::from_toml_str(base, "t", &o).expect_err("unknown flag");
+        assert!(e.to_string().contains("batchsize") && e.to_string().contains("batch_size"), "{e}");
+        // A flag without '=' is refused.
+        assert!(Overrides::default().set_raw("gamma").is_err());
+    }
+
     #[test]
     fn hash_changes_with_any_field_and_actor_seeds_differ() {
         let a = RunConfig::from_toml_str(REACHER_TOML, "t", &Overrides::default()).expect("valid");

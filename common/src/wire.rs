@@ -98,6 +98,11 @@ pub struct RolloutHeader {
     pub episode_length_sum: u64,
     /// Observation after the last transition (bootstrap when it did not end the episode).
     pub bootstrap_obs: [f32; MAX_OBS],
+    /// Identifies the actor process (a restarted actor has a new one); transition indices
+    /// start at 0 in every incarnation.
+    pub incarnation: u64,
+    /// Episodes this actor reset because the environment produced NaN or infinity (total).
+    pub nonfinite_resets: u64,
 }
 
 impl Default for RolloutHeader {
@@ -114,6 +119,8 @@ impl Default for RolloutHeader {
             episode_return_sum: 0.0,
             episode_length_sum: 0,
             bootstrap_obs: [0.0; MAX_OBS],
+            incarnation: 0,
+            nonfinite_resets: 0,
         }
     }
 }
@@ -133,6 +140,24 @@ pub struct WeightsHeader {
     pub config_hash: u64,
     /// Policy version (1 for the initial weights, +1 per update).
     pub version: u64,
+    /// The learner's task ([`task_code`]).
+    pub task: u32,
+    /// The learner's observation size.
+    pub obs_dim: u32,
+    /// The learner's action size.
+    pub act_dim: u32,
+    /// Padding (zero).
+    pub reserved: u32,
+}
+
+/// A task's number on the wire (its index in [`crate::config::Task::ALL`]).
+pub fn task_code(task: crate::config::Task) -> u32 {
+    crate::config::Task::ALL.iter().position(|&t| t == task).map_or(u32::MAX, |i| i as u32)
+}
+
+/// The task of a wire number, if known.
+pub fn task_from_code(code: u32) -> Option<crate::config::Task> {
+    crate::config::Task::ALL.get(code as usize).copied()
 }
 
 /// Names of a run's services; every run's are under its own prefix, so runs side by
@@ -319,9 +344,19 @@ mod tests {
         assert_eq!(offset_of!(RolloutHeader, policy_version), 16);
         assert_eq!(offset_of!(RolloutHeader, episode_return_sum), 40);
         assert_eq!(offset_of!(RolloutHeader, bootstrap_obs), 56);
-        assert_eq!(size_of::<RolloutHeader>(), 120);
-        assert_eq!(size_of::<WeightsHeader>(), 24);
+        assert_eq!(offset_of!(RolloutHeader, incarnation), 120);
+        assert_eq!(size_of::<RolloutHeader>(), 136);
+        assert_eq!(size_of::<WeightsHeader>(), 40);
+        assert_eq!(offset_of!(WeightsHeader, task), 24);
         assert_eq!(offset_of!(WeightsHeader, version), 16);
+    }
+
+    #[test]
+    fn task_codes_round_trip() {
+        for t in crate::config::Task::ALL {
+            assert_eq!(task_from_code(task_code(t)), Some(t));
+        }
+        assert_eq!(task_from_code(99), None);
     }
 
     #[test]

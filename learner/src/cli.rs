@@ -138,6 +138,9 @@ struct RunArgs {
     /// Seconds to wait for a batch's shares before giving up.
     #[arg(long, default_value_t = 120.0)]
     actor_timeout_s: f64,
+    /// Most actor restarts before the run gives up.
+    #[arg(long, default_value_t = 100)]
+    max_restarts: u64,
 }
 
 #[derive(Debug, Args)]
@@ -210,6 +213,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         actor_bin,
         progress: !a.quiet,
         actor_timeout: Duration::from_secs_f64(a.actor_timeout_s.max(0.1)),
+        max_restarts: a.max_restarts,
     };
     let s = train(&opts)?;
     eprintln!(

@@ -50,10 +50,15 @@ pub struct MetricsRow {
     pub skipped: bool,
     /// Rollout samples rejected so far.
     pub rejected: u64,
+    /// Actor restarts so far.
+    pub actor_restarts: u64,
+    /// Episodes reset by actors because of NaN/inf observations or rewards (sum of the
+    /// latest totals reported by each actor).
+    pub nonfinite_resets: u64,
 }
 
 /// Header line of `metrics.csv`.
-pub const METRICS_HEADER: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples";
+pub const METRICS_HEADER: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples,actor_restarts,nonfinite_resets";
 
 /// One actor's share in one update, as recorded in `batches.csv`.
 #[derive(Debug, Clone)]
@@ -142,7 +147,7 @@ impl RunFiles {
         let mut w = self.metrics.lock().unwrap_or_else(|e| e.into_inner());
         writeln!(
             w,
-            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{}",
+            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{},{},{}",
             m.update,
             m.global_step,
             m.physics_steps,
@@ -160,7 +165,9 @@ impl RunFiles {
             m.collect_s,
             m.update_s,
             u8::from(m.skipped),
-            m.rejected
+            m.rejected,
+            m.actor_restarts,
+            m.nonfinite_resets
         )
         .and_then(|()| w.flush())
         .map_err(io("write", &p))

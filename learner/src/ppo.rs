@@ -339,7 +339,7 @@ fn init_linear(rng: &mut ChaCha8Rng, d_in: usize, d_out: usize, last: bool, devi
 fn linear_from(w: &[f32], b: &[f32], d_in: usize, d_out: usize, device: &Device) -> Linear {
     Linear {
         weight: Param::from_tensor(Tensor::from_data(TensorData::new(w.to_vec(), [d_in, d_out]), device)), // [in, out]
-        bias: Some(Param::from_tensor(Tensor::from_data(TensorData::new(b.to_vec(), [d_out]), device))), // [out]
+        bias: Some(Param::from_tensor(Tensor::from_data(TensorData::new(b.to_vec(), [d_out]), device))),   // [out]
     }
 }
 
@@ -354,7 +354,12 @@ fn linear_to_host(l: &Linear, out: &mut Vec<f32>) {
 }
 
 /// Replaces a parameter's value, keeping its id (and with it the optimiser state).
-fn set_param<const D: usize>(p: Param<Tensor<D>>, values: &[f32], shape: [usize; D], device: &Device) -> Param<Tensor<D>> {
+fn set_param<const D: usize>(
+    p: Param<Tensor<D>>,
+    values: &[f32],
+    shape: [usize; D],
+    device: &Device,
+) -> Param<Tensor<D>> {
     let t = Tensor::<D>::from_data(TensorData::new(values.to_vec(), shape), device).require_grad();
     p.map(|_| t)
 }
@@ -363,6 +368,13 @@ fn set_linear(l: Linear, w: &[f32], b: &[f32], device: &Device) -> Linear {
     let [d_in, d_out] = l.weight.shape().dims();
     let bias = l.bias.expect("every layer is built with a bias");
     Linear { weight: set_param(l.weight, w, [d_in, d_out], device), bias: Some(set_param(bias, b, [d_out], device)) }
+}
+
+/// Whether the running sums of the policy and value losses (`acc[0..2]`) are finite.
+fn sums_finite(acc: &Tensor<1>) -> bool {
+    let sums = acc.to_data();
+    let sums = sums.as_slice::<f32>().expect("stats should be f32");
+    sums[0].is_finite() && sums[1].is_finite()
 }
 
 /// Offsets of the value net's blocks in its flat layout `w1,b1,w2,b2,w3,b3`.
@@ -379,7 +391,11 @@ fn value_layout(obs_dim: usize) -> [usize; 7] {
 
 impl Ppo {
     /// A fresh learner; deterministic given `cfg.seed`.
+    ///
+    /// # Panics
+    /// If `obs_dim` or `act_dim` is 0 (config validation should have refused them).
     pub fn new(cfg: PpoConfig) -> Self {
+        assert!(cfg.obs_dim > 0 && cfg.act_dim > 0, "Ppo needs obs_dim > 0 and act_dim > 0, got {cfg:?}");
         let device = Device::flex().autodiff();
         let plain = device.clone().inner();
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -418,7 +434,10 @@ impl Ppo {
         if n == 0 {
             return Vec::new();
         }
-        let x = Tensor::<2>::from_data(TensorData::new(obs[..n * self.cfg.obs_dim].to_vec(), [n, self.cfg.obs_dim]), &self.plain); // [n, obs]
+        let x = Tensor::<2>::from_data(
+            TensorData::new(obs[..n * self.cfg.obs_dim].to_vec(), [n, self.cfg.obs_dim]),
+            &self.plain,
+        ); // [n, obs]
         let v = self.model.value.valid().forward(x); // [n]
         v.into_data().try_into_vec::<f32>().expect("values should be f32")
     }
@@ -429,7 +448,10 @@ impl Ppo {
         if n == 0 {
             return Vec::new();
         }
-        let x = Tensor::<2>::from_data(TensorData::new(obs[..n * self.cfg.obs_dim].to_vec(), [n, self.cfg.obs_dim]), &self.plain); // [n, obs]
+        let x = Tensor::<2>::from_data(
+            TensorData::new(obs[..n * self.cfg.obs_dim].to_vec(), [n, self.cfg.obs_dim]),
+            &self.plain,
+        ); // [n, obs]
         let m = self.model.policy.valid().mean(x); // [n, act]
         m.into_data().try_into_vec::<f32>().expect("means should be f32")
     }
@@ -476,11 +498,11 @@ impl Ppo {
             for k in 0..m {
                 let len = base + usize::from(k < extra);
                 let mb = Minibatch {
-                    obs: e_obs.clone().narrow(0, start, len),   // [n, obs]
-                    act: e_act.clone().narrow(0, start, len),   // [n, act]
+                    obs: e_obs.clone().narrow(0, start, len),       // [n, obs]
+                    act: e_act.clone().narrow(0, start, len),       // [n, act]
                     old_logp: e_logp.clone().narrow(0, start, len), // [n]
-                    adv: e_adv.clone().narrow(0, start, len),   // [n]
-                    ret: e_ret.clone().narrow(0, start, len),   // [n]
+                    adv: e_adv.clone().narrow(0, start, len),       // [n]
+                    ret: e_ret.clone().narrow(0, start, len),       // [n]
                 };
                 start += len;
                 let (loss, stats) = model.loss(mb, self.cfg.clip_coef, self.cfg.vf_coef);
@@ -489,13 +511,17 @@ impl Ppo {
                 model = self.optim.step(lr, model, grads);
             }
             debug_assert_eq!(start, b);
+            // A non-finite minibatch loss makes its term's running sum non-finite for good
+            // (NaN absorbs, and ±inf can only turn into NaN), so one read-back per epoch
+            // checks every step so far without a device sync per step.
+            if !sums_finite(&acc) {
+                break;
+            }
         }
 
-        // A non-finite minibatch loss makes its term's sum non-finite (NaN and ±inf are
-        // absorbing under addition), so one read-back at the end checks every step.
         let sums = acc.into_data().try_into_vec::<f32>().expect("stats should be f32");
-        let steps = (self.cfg.epochs * m) as f32;
-        let skipped = !sums[0].is_finite() || !sums[1].is_finite();
+        let steps = (self.cfg.epochs * m).max(1) as f32;
+        let skipped = !(sums[0].is_finite() && sums[1].is_finite());
         if skipped {
             self.optim = optim_before;
         } else {

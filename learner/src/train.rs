@@ -36,6 +36,8 @@ pub struct TrainOptions {
     pub progress: bool,
     /// Give up when an update's shares do not arrive within this time.
     pub actor_timeout: Duration,
+    /// Most actor restarts in one run before giving up.
+    pub max_restarts: u64,
 }
 
 /// Why training stopped with an error.
@@ -105,51 +107,111 @@ pub struct TrainSummary {
     pub interrupted: bool,
 }
 
-/// Actor processes launched by the learner; killed when dropped.
+/// Actor processes launched by the learner; a dead one is restarted with a back-off,
+/// all are killed when dropped.
 struct Actors {
-    children: Vec<(Child, PathBuf)>,
+    bin: PathBuf,
+    run_dir: PathBuf,
+    run_id: String,
+    slots: Vec<Slot>,
+    /// Restarts done so far.
+    restarts: u64,
+    max_restarts: u64,
+}
+
+struct Slot {
+    child: Option<Child>,
+    log: PathBuf,
+    /// Consecutive failures, for the back-off.
+    failures: u32,
+    restart_at: Option<Instant>,
 }
 
 impl Actors {
-    fn spawn(bin: &Path, run_dir: &Path, run_id: &str, n: usize) -> Result<Actors, TrainError> {
-        let mut children = Vec::with_capacity(n);
+    fn spawn(bin: &Path, run_dir: &Path, run_id: &str, n: usize, max_restarts: u64) -> Result<Actors, TrainError> {
+        let mut a = Actors {
+            bin: bin.to_owned(),
+            run_dir: run_dir.to_owned(),
+            run_id: run_id.to_owned(),
+            slots: Vec::with_capacity(n),
+            restarts: 0,
+            max_restarts,
+        };
         for i in 0..n {
-            let log_path = run_dir.join(format!("actor-{i}.log"));
-            let log = std::fs::File::create(&log_path)
-                .map_err(|source| TrainError::Io { what: "create", path: log_path.clone(), source })?;
-            let err = log.try_clone().map_err(|source| TrainError::Io { what: "open", path: log_path.clone(), source })?;
-            let child = Command::new(bin)
-                .arg("run")
-                .arg("--run-dir")
-                .arg(run_dir)
-                .arg("--run-id")
-                .arg(run_id)
-                .arg("--actor-id")
-                .arg(i.to_string())
-                .stdin(Stdio::null())
-                .stdout(log)
-                .stderr(err)
-                .spawn()
-                .map_err(|source| TrainError::Io { what: "spawn actor", path: bin.to_owned(), source })?;
-            children.push((child, log_path));
+            let log = run_dir.join(format!("actor-{i}.log"));
+            a.slots.push(Slot { child: None, log, failures: 0, restart_at: None });
+            a.start(i)?;
         }
-        Ok(Actors { children })
+        Ok(a)
     }
 
-    /// The first actor that has exited, if any.
+    fn start(&mut self, i: usize) -> Result<(), TrainError> {
+        let slot = &mut self.slots[i];
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&slot.log)
+            .map_err(|source| TrainError::Io { what: "open", path: slot.log.clone(), source })?;
+        let err = log.try_clone().map_err(|source| TrainError::Io { what: "open", path: slot.log.clone(), source })?;
+        let child = Command::new(&self.bin)
+            .arg("run")
+            .arg("--run-dir")
+            .arg(&self.run_dir)
+            .arg("--run-id")
+            .arg(&self.run_id)
+            .arg("--actor-id")
+            .arg(i.to_string())
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(err)
+            .spawn()
+            .map_err(|source| TrainError::Io { what: "spawn actor", path: self.bin.clone(), source })?;
+        slot.child = Some(child);
+        slot.restart_at = None;
+        Ok(())
+    }
+
+    /// Notices dead actors and restarts them after a back-off (0.2 s doubling to 5 s).
+    /// Fails when more than `max_restarts` restarts were needed.
     fn check(&mut self) -> Result<(), TrainError> {
-        for (i, (c, log)) in self.children.iter_mut().enumerate() {
-            if let Ok(Some(status)) = c.try_wait() {
-                return Err(TrainError::ActorExited { actor: i, status: status.to_string(), log: log.display().to_string() });
+        for i in 0..self.slots.len() {
+            let slot = &mut self.slots[i];
+            if let Some(c) = slot.child.as_mut()
+                && let Ok(Some(status)) = c.try_wait()
+            {
+                slot.child = None;
+                slot.failures += 1;
+                let backoff = Duration::from_millis(200u64 << slot.failures.min(5).saturating_sub(1)).min(Duration::from_secs(5));
+                slot.restart_at = Some(Instant::now() + backoff);
+                tracing::warn!("actor {i} exited ({status}); restarting in {backoff:?}");
+                if self.restarts >= self.max_restarts {
+                    return Err(TrainError::ActorExited {
+                        actor: i,
+                        status: format!("{status}, after {} restarts", self.restarts),
+                        log: slot.log.display().to_string(),
+                    });
+                }
+            }
+            if slot.child.is_none() && slot.restart_at.is_some_and(|t| Instant::now() >= t) {
+                self.restarts += 1;
+                self.start(i)?;
             }
         }
         Ok(())
     }
 
+    /// An actor delivered a share: its back-off starts over.
+    fn delivered(&mut self, i: usize) {
+        if let Some(s) = self.slots.get_mut(i) {
+            s.failures = 0;
+        }
+    }
+
     /// Waits up to `grace` for every actor to exit, then kills the rest.
     fn finish(&mut self, grace: Duration) {
         let start = Instant::now();
-        for (c, _) in &mut self.children {
+        for slot in &mut self.slots {
+            let Some(c) = slot.child.as_mut() else { continue };
             while start.elapsed() < grace {
                 if let Ok(Some(_)) = c.try_wait() {
                     break;
@@ -158,14 +220,14 @@ impl Actors {
             }
             let _ = c.kill();
             let _ = c.wait();
+            slot.child = None;
         }
-        self.children.clear();
     }
 }
 
 impl Drop for Actors {
     fn drop(&mut self) {
-        for (c, _) in &mut self.children {
+        for c in self.slots.iter_mut().filter_map(|s| s.child.as_mut()) {
             let _ = c.kill();
             let _ = c.wait();
         }
@@ -180,6 +242,9 @@ struct Ports {
     weights_pub: iceoryx2::port::publisher::Publisher<Ipc, [f32], WeightsHeader>,
     weights_ready: iceoryx2::port::notifier::Notifier<Ipc>,
     config_hash: u64,
+    task: u32,
+    obs_dim: u32,
+    act_dim: u32,
 }
 
 impl Ports {
@@ -205,12 +270,31 @@ impl Ports {
             .notifier_builder()
             .create()
             .map_err(|e| ipc("weights notifier")(&e))?;
-        Ok(Ports { node, rollout_sub, rollout_ready, weights_pub, weights_ready, config_hash: r.config_hash })
+        Ok(Ports {
+            node,
+            rollout_sub,
+            rollout_ready,
+            weights_pub,
+            weights_ready,
+            config_hash: r.config_hash,
+            task: wire::task_code(r.config.task),
+            obs_dim: r.obs_dim as u32,
+            act_dim: r.act_dim as u32,
+        })
     }
 
     fn publish(&self, version: u64, weights: &[f32], flags: u32) -> Result<(), TrainError> {
         let mut sample = self.weights_pub.loan_slice_uninit(weights.len()).map_err(|e| ipc("weights loan")(&e))?;
-        *sample.user_header_mut() = WeightsHeader { wire_version: WIRE_VERSION, flags, config_hash: self.config_hash, version };
+        *sample.user_header_mut() = WeightsHeader {
+            wire_version: WIRE_VERSION,
+            flags,
+            config_hash: self.config_hash,
+            version,
+            task: self.task,
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            reserved: 0,
+        };
         let sample = sample.write_from_slice(weights);
         sample.send().map_err(|e| ipc("weights send")(&e))?;
         self.weights_ready.notify().map_err(|e| ipc("weights notify")(&e))?;
@@ -277,7 +361,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     });
     let ports = Ports::open(&opts.run_id, r, shape.flat_len())?;
     let mut actors = match &opts.actor_bin {
-        Some(bin) => Some(Actors::spawn(bin, &run_dir, &opts.run_id, cfg.actors)?),
+        Some(bin) => Some(Actors::spawn(bin, &run_dir, &opts.run_id, cfg.actors, opts.max_restarts)?),
         None => None,
     };
     tracing::info!(run = %run_dir.display(), "learner ready; {} actors", cfg.actors);
@@ -289,6 +373,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let start = Instant::now();
     let mut rejections = Rejections::default();
     let mut next_index = vec![0u64; cfg.actors];
+    let mut incarnation: Vec<Option<u64>> = vec![None; cfg.actors];
+    let mut nonfinite_by_incarnation: std::collections::HashMap<u64, u64> = Default::default();
+    let mut nonfinite: Vec<u64>;
     let mut physics_steps = 0u64;
     let mut agent_steps = 0u64;
     let mut recent_returns: Vec<f64> = Vec::new();
@@ -326,6 +413,14 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                     rejections.duplicate += 1;
                     continue;
                 }
+                if incarnation[a] != Some(h.incarnation) {
+                    // A new actor process under this id: its transitions count from 0.
+                    if incarnation[a].is_some() {
+                        tracing::info!("actor {a} rejoined (new incarnation {:016x})", h.incarnation);
+                    }
+                    incarnation[a] = Some(h.incarnation);
+                    next_index[a] = 0;
+                }
                 if sample.payload().first().map(|t| t.index) != Some(next_index[a]) {
                     rejections.out_of_order += 1;
                     tracing::warn!("actor {a}: share does not continue at transition {}", next_index[a]);
@@ -333,6 +428,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 }
                 shares[a] = Some(sample);
                 have += 1;
+                if let Some(ac) = actors.as_mut() {
+                    ac.delivered(a);
+                }
                 last_progress = Instant::now();
             }
             if have == cfg.actors {
@@ -406,6 +504,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             share_bounds.push((start_row, batch.log_probs.len(), boot_row));
             next_index[a] += s.payload().len() as u64;
             episodes += h.episodes;
+            nonfinite_by_incarnation.insert(h.incarnation, h.nonfinite_resets);
             return_sum += h.episode_return_sum;
             length_sum += h.episode_length_sum;
             files.audit(&AuditRow {
@@ -418,6 +517,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             })?;
         }
         drop(shares); // hand the shared-memory samples back to the actors
+        nonfinite = nonfinite_by_incarnation.values().copied().collect();
         physics_steps += update_physics;
         agent_steps += b as u64;
 
@@ -479,6 +579,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             update_s,
             skipped: stats.skipped,
             rejected: rejections.malformed + rejections.stale + rejections.duplicate + rejections.out_of_order,
+            actor_restarts: actors.as_ref().map_or(0, |a| a.restarts),
+            nonfinite_resets: nonfinite.iter().sum(),
         };
         files.metrics(&row)?;
         progress.show(&row, cfg.total_physics_steps);

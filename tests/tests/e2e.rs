@@ -163,3 +163,82 @@ fn ctrl_c_stops_every_process_and_leaves_no_shared_memory() {
     assert!(s.run_dir().join("checkpoint.json").exists(), "a checkpoint is written on interrupt");
     assert_eq!(leftovers(&s.run_id), Vec::<String>::new());
 }
+
+/// Child pids of `pid` (Linux `/proc`).
+fn children(pid: u32) -> Vec<u32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+#[test]
+fn a_killed_actor_is_restarted_and_no_batch_is_short_or_stale() {
+    let s = Scratch::new("kill");
+    // 40 updates at δt = 16 ms; actor 0 or 1 is SIGKILLed twice while the run goes on.
+    let mut c = learner_run(&s, &["--total-physics-steps", "640000"]);
+    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
+    let mut g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
+    let metrics = s.run_dir().join("metrics.csv");
+    let start = std::time::Instant::now();
+    let rows = || std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count().saturating_sub(1));
+    for (kill_at, victim) in [(3usize, 0usize), (12, 1)] {
+        while rows() < kill_at {
+            assert!(start.elapsed() < LIMIT && g.0.try_wait().expect("waitable").is_none(), "run ended early");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let kids = children(g.0.id());
+        assert!(kids.len() >= 2, "actors are children of the learner: {kids:?}");
+        let st = std::process::Command::new("kill").args(["-KILL", &kids[victim].to_string()]).status();
+        assert!(st.expect("kill runs").success());
+    }
+    let status = loop {
+        if let Some(st) = g.0.try_wait().expect("waitable") {
+            break st;
+        }
+        assert!(start.elapsed() < LIMIT, "run did not finish");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "run failed after actor kills");
+    let m = Csv::read(&metrics);
+    assert_eq!(m.col("actor_restarts").last().copied(), Some(2.0), "both kills were noticed and restarted");
+    check_run_allowing_restarts(&s, 2);
+}
+
+/// As `check_run`, but a share may restart its actor's transition count at 0 (a new
+/// incarnation).
+fn check_run_allowing_restarts(s: &Scratch, actors: usize) {
+    let dir = s.run_dir();
+    let m = meta(&dir);
+    let b = m["resolved"]["hp"]["batch_size"].as_u64().expect("b") as usize;
+    let updates = m["resolved"]["total_updates"].as_u64().expect("updates") as usize;
+    let audit = Csv::read(&dir.join("batches.csv"));
+    let (upd, actor, ver, first, last, len) = (
+        audit.col("update"),
+        audit.col("actor"),
+        audit.col("policy_version"),
+        audit.col("first_index"),
+        audit.col("last_index"),
+        audit.col("len"),
+    );
+    let mut next = vec![0f64; actors];
+    let mut restarts_seen = 0;
+    for u in 1..=updates {
+        let rows: Vec<usize> = (0..audit.rows.len()).filter(|&i| upd[i] as usize == u).collect();
+        assert_eq!(rows.len(), actors, "update {u}: one share per actor");
+        assert_eq!(rows.iter().map(|&i| len[i]).sum::<f64>() as usize, b, "update {u}: exactly b_δt");
+        for &i in &rows {
+            let a = actor[i] as usize;
+            assert_eq!(ver[i] as usize, u, "update {u}: current version only");
+            if first[i] == 0.0 && next[a] != 0.0 {
+                restarts_seen += 1;
+            } else {
+                assert_eq!(first[i], next[a], "update {u}: actor {a} continues in order");
+            }
+            assert_eq!(last[i] - first[i] + 1.0, len[i]);
+            next[a] = last[i] + 1.0;
+        }
+    }
+    assert_eq!(restarts_seen, 2, "two restarted actors rejoined");
+}

@@ -30,6 +30,8 @@ const MAX_TORQUE: f32 = 0.05;
 /// Half side of the square the target is drawn from, m.
 const TARGET_RANGE: f32 = 0.27;
 /// Joint angles are reset uniformly in (-RESET_ANGLE, RESET_ANGLE), rad.
+// The task's 3.14, not π: the elbow may start just outside its ±3.0 limit, not all around.
+#[allow(clippy::approx_constant)]
 const RESET_ANGLE: f32 = 3.14;
 /// Reference control step the per-step costs are calibrated for, s (δt0 = 16 ms).
 const REFERENCE_DT: f32 = 0.016;
@@ -137,12 +139,15 @@ fn link1_mass_properties() -> MassProperties {
 /// so the mass properties come straight from the capsule/sphere geometry and the collision
 /// pipeline has nothing to do.
 fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
-    let mut params = IntegrationParameters::default();
-    params.dt = physics_dt_s;
-    // One substep: the multibody is integrated in reduced coordinates, so the only constraint
-    // is the elbow limit; more substeps would rebuild the mass matrix each time for no gain
-    // in accuracy of the free motion.
-    params.num_solver_iterations = 1;
+    let params = IntegrationParameters {
+        dt: physics_dt_s,
+        // One substep: it rebuilds the multibody's mass matrix once per step. Substeps would
+        // multiply that cost while shrinking the Coriolis damping only linearly (the momentum
+        // correction in `Scene::step` removes most of it) and the elbow limit has its own
+        // speculative stop.
+        num_solver_iterations: 1,
+        ..IntegrationParameters::default()
+    };
 
     let link0_mprops = link0_mass_properties();
     let link1_mprops = link1_mass_properties();
@@ -668,7 +673,7 @@ mod tests {
             env.step();
         }
         let q1 = env.joint_angles()[1];
-        assert!(q1 >= -ELBOW_LIMIT - 1e-3 && q1 < -2.9, "q1 {q1}");
+        assert!((-ELBOW_LIMIT - 1e-3..-2.9).contains(&q1), "q1 {q1}");
         let qd = env.joint_velocities();
         assert!(qd[1].abs() < 1.0, "the push-back should not fling the arm: {qd:?}");
     }
@@ -751,22 +756,23 @@ mod tests {
         for _ in 0..spin_up {
             env.step();
         }
-        let (l0, _) = momentum_energy(&env);
+        let (spun_up, _) = momentum_energy(&env);
         let want = MAX_TORQUE * DT * spin_up as f32;
-        assert!(((l0 - want) / want).abs() < 1e-3, "L {l0} vs τ·t {want} kg·m²/s");
-        assert!((env.angular_momentum() - l0).abs() < 1e-3 * l0);
-        // Coast for 5 s: the elbow flails and hits its limits, the momentum stays.
+        assert!(((spun_up - want) / want).abs() < 1e-3, "L {spun_up} vs τ·t {want} kg·m²/s");
+        assert!((env.angular_momentum() - spun_up).abs() < 1e-3 * spun_up);
+        // Coast for 5 s with the elbow flung around so that it keeps hitting its limits: the
+        // momentum stays.
         env.set_action(&[0.0, 0.0]);
+        env.scene.set_joint_velocities([10.0, 40.0]);
+        let (l0, _) = momentum_energy(&env);
         let mut worst: f32 = 0.0;
         let mut elbow_hits = 0;
         for _ in 0..(5.0 / DT) as usize {
             env.step();
             worst = worst.max(((momentum_energy(&env).0 - l0) / l0).abs());
             elbow_hits += usize::from(env.joint_angles()[1].abs() > ELBOW_LIMIT - 1e-4);
-            if elbow_hits == 0 && env.joint_angles()[1].abs() > 2.8 { println!("DBG {:?} {:?}", env.joint_angles(), env.joint_velocities()); }
         }
         println!("angular momentum {l0} kg·m²/s, worst relative drift over 5 s {worst}");
-        println!("DBG hits {elbow_hits} q {:?}", env.joint_angles());
         assert!(elbow_hits > 0, "the coast should exercise the elbow limit");
         assert!(worst < 0.01, "angular momentum drifted by {worst}");
     }
