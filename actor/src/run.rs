@@ -10,6 +10,7 @@ use common::wire::{
     self, Capacity, FLAG_TERMINATED, FLAG_TRUNCATED, MAX_OBS, RolloutHeader, ServiceNames, Transition,
     WEIGHTS_FLAG_STOP, WIRE_VERSION, WeightsHeader,
 };
+use iceoryx2::prelude::BackpressureStrategy;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -165,6 +166,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
         .publisher_builder()
         .initial_max_slice_len(share)
         .max_loaned_samples(1)
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
         .create()
         .map_err(|e| ipc("rollout publisher")(&e))?;
     let rollout_ready = wire::event_service(&node, &names.rollout_ready, cap)?
@@ -180,6 +182,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     tracing::info!(actor = args.actor_id, share, seed, "actor attached");
 
     let incarnation = incarnation_id();
+    let mut stats = SendStats::default();
     let mut version = 0u64;
     let mut next_index = 0u64;
     let mut final_obs = [0f32; MAX_OBS];
@@ -194,6 +197,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
                     return Err(ActorError::Mismatch(diff));
                 }
                 if h.flags & WEIGHTS_FLAG_STOP != 0 {
+                    stats.report(args.actor_id, stepper.nonfinite_resets());
                     return Ok(ActorExit::Stopped);
                 }
                 if h.version > version {
@@ -212,13 +216,15 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
                 break;
             }
             if node.wait(Duration::ZERO).is_err() {
+                stats.report(args.actor_id, stepper.nonfinite_resets());
                 return Ok(ActorExit::Interrupted);
             }
             if waited.elapsed() > args.learner_timeout {
                 return Err(ActorError::LearnerGone(args.learner_timeout));
             }
             // The timeout bounds the cost of a notification sent before this listener existed.
-            weights_ready.timed_wait(|_| {}, Duration::from_millis(50)).map_err(|e| ipc("weights wait")(&e))?;
+            // A signal interrupts the wait with an error; the next turn's check handles it.
+            let _ = weights_ready.timed_wait(|_| {}, Duration::from_millis(50));
         }
 
         let mut sample = publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
@@ -258,8 +264,35 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
         *sample.user_header_mut() = header;
         // SAFETY: the loop above wrote every element of the slice.
         let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(|e| ipc("rollout send")(&e))?;
+        let delivered = sample.send().map_err(|e| ipc("rollout send")(&e))?;
         rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
+        stats.shares += 1;
+        stats.transitions += share as u64;
+        if delivered == 0 {
+            // No learner was connected: this share is lost, and said so.
+            stats.undelivered += 1;
+            tracing::warn!("share {} reached no learner", stats.shares);
+        }
+    }
+}
+
+/// What an actor sent, logged when it exits.
+#[derive(Debug, Default, Clone, Copy)]
+struct SendStats {
+    shares: u64,
+    transitions: u64,
+    undelivered: u64,
+}
+
+impl SendStats {
+    fn report(&self, actor: usize, nonfinite: u64) {
+        tracing::info!(
+            "actor {actor} done: sent {} shares, {} transitions, {} undelivered, {} non-finite resets",
+            self.shares,
+            self.transitions,
+            self.undelivered,
+            nonfinite
+        );
     }
 }
 

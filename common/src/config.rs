@@ -18,6 +18,8 @@ pub enum Task {
     /// Inverted double pendulum on a cart (physics step 4 ms).
     DoublePendulum,
     /// A real (or emulated) UR5 reaching with joints 1 and 2 over RTDE (robot cycle 10 ms).
+    // kebab-case alone would spell it `ur-reacher2`; the preset and `name()` say `ur-reacher-2`.
+    #[serde(rename = "ur-reacher-2")]
     UrReacher2,
 }
 

@@ -286,6 +286,9 @@ pub fn rollout_service(node: &Node<Ipc>, names: &ServiceNames, cap: Capacity) ->
         .max_subscribers(2)
         .max_nodes(cap.max_actors() + 4)
         .history_size(0)
+        // Never overwrite an unread share: a full buffer makes the actor wait (backpressure)
+        // instead of silently dropping data.
+        .enable_safe_overflow(false)
         // Every actor has at most one share in flight in synchronous mode; room for two each.
         .subscriber_max_buffer_size(2 * cap.max_actors())
         .subscriber_max_borrowed_samples(2 * cap.max_actors())

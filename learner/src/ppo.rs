@@ -12,6 +12,7 @@
 //!   its bias 0; log σ starts at 0;
 //! - loss = pg_loss + vf_coef · mean((V − ret)²): the plain MSE, **no 0.5 factor** (the paper's
 //!   code), no value clipping, no entropy bonus, no gradient clipping;
+//! - hidden tanh computed as `2σ(2x) − 1` (same function, faster on flex; see the private `tanh`);
 //! - advantages normalised once per update over the whole batch (mean, unbiased std + 1e-8,
 //!   as `torch.Tensor.std`), then `epochs` passes of shuffled minibatches, one Adam step each.
 
@@ -21,28 +22,28 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use common::policy::{HIDDEN, PolicyShape};
-use rand::Rng;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
+use rand::{Rng, RngCore};
 use rand_chacha::ChaCha8Rng;
 
 /// ln √(2π), the constant of a unit Gaussian's log density (same as `common::policy`).
 const HALF_LN_2PI: f32 = 0.918_938_5;
 
-/// Hyper-parameters of one PPO learner (the paper's values in brackets).
+/// Hyper-parameters of one PPO learner (the paper's values in parentheses).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PpoConfig {
     /// Observation size.
     pub obs_dim: usize,
     /// Action size.
     pub act_dim: usize,
-    /// Adam learning rate [3e-4].
+    /// Adam learning rate (paper: 3e-4).
     pub learning_rate: f64,
-    /// Surrogate clipping ε [0.2].
+    /// Surrogate clipping ε (paper: 0.2).
     pub clip_coef: f32,
-    /// Weight of the value MSE in the loss [1.0].
+    /// Weight of the value MSE in the loss (paper: 1.0).
     pub vf_coef: f32,
-    /// Passes over each batch [10].
+    /// Passes over each batch (paper: 10).
     pub epochs: usize,
     /// Minibatches per epoch (b / m_δt). Clamped to `1..=b` at update time.
     pub num_minibatches: usize,
@@ -147,7 +148,8 @@ pub struct UpdateStats {
     /// Fraction of samples with `|ratio − 1| > clip_coef`.
     pub clipfrac: f32,
     /// True if a non-finite loss was seen and the update was abandoned: weights and optimiser
-    /// state are those from before the update (the shuffle RNG has still advanced).
+    /// state are those from before the update (the shuffle RNG has still advanced by one
+    /// update); the losses above are then partial means and may be non-finite.
     pub skipped: bool,
 }
 
@@ -234,9 +236,10 @@ struct ActorCritic {
     value: ValueNet,
 }
 
-/// tanh as `2σ(2x) − 1`: equal to within ~1e-7, but about twice as fast on flex, whose
-/// `tanh` is a scalar libm call (10 ns/element) evaluated twice per step (autodiff
-/// recomputes unary outputs in the backward pass); it was half of an update's time.
+/// tanh as `2σ(2x) − 1`: equal to within ~1e-7 absolute. flex's `tanh` is a scalar libm
+/// call (~10 ns/element) that autodiff evaluates twice per step (the backward recomputes
+/// it, then squares via `powi`); with it tanh was half of an update's time and the
+/// b = 2000 / m = 50 update ran at ~64k sample-epochs/s instead of ~97k with this form.
 fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
 }
@@ -480,13 +483,16 @@ impl Ppo {
         // Minibatch sizes differ by at most one: the first b % m get one extra row.
         let (base, extra) = (b / m, b % m);
         let mut perm: Vec<i64> = (0..b as i64).collect();
+        // One draw from the learner's RNG per update seeds this update's shuffles, so the
+        // stream stays aligned whether or not an update stops early.
+        let mut rng = ChaCha8Rng::seed_from_u64(self.rng.next_u64());
 
         let optim_before = self.optim.clone();
         let mut model = self.model.clone();
         let mut acc = Tensor::<1>::zeros([4], dev); // [4]
         let lr = self.cfg.learning_rate;
         for _ in 0..self.cfg.epochs {
-            perm.shuffle(&mut self.rng);
+            perm.shuffle(&mut rng);
             let idx = Tensor::<1, Int>::from_data(TensorData::new(perm.clone(), [b]), dev); // [b]
             // One gather per epoch per field; minibatches are then contiguous row ranges.
             let e_obs = obs.clone().select(0, idx.clone()); // [b, obs]
@@ -638,11 +644,11 @@ mod tests {
         assert_eq!(w.len(), ppo.policy_shape().flat_len());
         let w2: Vec<f32> = noise(w.len(), 7);
         ppo.load_policy_flat(&w2).expect("length matches");
-        assert_eq!(ppo.policy_flat(), w2);
+        assert!(ppo.policy_flat() == w2, "policy round trip is not exact");
         let v = ppo.value_flat();
         let v2 = noise(v.len(), 8);
         ppo.load_value_flat(&v2).expect("length matches");
-        assert_eq!(ppo.value_flat(), v2);
+        assert!(ppo.value_flat() == v2, "value round trip is not exact");
         assert!(ppo.load_policy_flat(&w2[1..]).is_err());
     }
 
@@ -803,11 +809,11 @@ mod tests {
         };
         let (p1, v1, a1, b1) = run();
         let (p2, v2, a2, b2) = run();
-        assert_eq!(p1, p2);
-        assert_eq!(v1, v2);
+        assert!(p1 == p2, "policy weights differ between runs with one seed");
+        assert!(v1 == v2, "value weights differ between runs with one seed");
         assert_eq!((a1, b1), (a2, b2));
         let other = Ppo::new(cfg(6, 2, 5, 78));
-        assert_ne!(other.policy_flat(), Ppo::new(cfg(6, 2, 5, 77)).policy_flat());
+        assert!(other.policy_flat() != Ppo::new(cfg(6, 2, 5, 77)).policy_flat(), "seed is ignored");
     }
 
     #[test]
@@ -820,8 +826,8 @@ mod tests {
         bad.returns[5] = f32::NAN;
         let s = ppo.update(&bad);
         assert!(s.skipped);
-        assert_eq!(ppo.policy_flat(), p0);
-        assert_eq!(ppo.value_flat(), v0);
+        assert!(ppo.policy_flat() == p0, "policy changed by a skipped update");
+        assert!(ppo.value_flat() == v0, "value net changed by a skipped update");
 
         // The optimiser state was restored too: a twin that never saw the bad batch (and whose
         // RNG is advanced the same way) takes the same next step.
@@ -836,8 +842,8 @@ mod tests {
         let s1 = ppo.update(&good);
         let s2 = twin.update(&good);
         assert!(!s1.skipped && !s2.skipped);
-        assert_eq!(ppo.policy_flat(), twin.policy_flat());
-        assert_eq!(ppo.value_flat(), twin.value_flat());
+        assert!(ppo.policy_flat() == twin.policy_flat(), "optimiser state was not restored");
+        assert!(ppo.value_flat() == twin.value_flat(), "optimiser state was not restored");
     }
 
     fn throughput(b: usize, m: usize) -> f64 {

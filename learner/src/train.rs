@@ -449,7 +449,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             }
             // Deliver the newest weights to actors that attached since the last send.
             ports.weights_pub.update_connections().map_err(|e| ipc("weights connections")(&e))?;
-            ports.rollout_ready.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| ipc("rollout wait")(&e))?;
+            // A signal interrupts the wait with an error; the next turn's check handles it.
+            let _ = ports.rollout_ready.timed_wait(|_| {}, Duration::from_millis(20));
         }
         if interrupted {
             update -= 1;

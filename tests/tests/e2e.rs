@@ -10,6 +10,11 @@ const LIMIT: Duration = Duration::from_secs(600);
 
 /// Checks the audit trail of a finished run against its resolved config.
 fn check_run(s: &Scratch, actors: usize) {
+    check_run_with(s, actors, false)
+}
+
+/// `check_run`; `rejections_expected` allows rejected samples (a rogue publisher).
+fn check_run_with(s: &Scratch, actors: usize, rejections_expected: bool) {
     let dir = s.run_dir();
     let m = meta(&dir);
     let b = m["resolved"]["hp"]["batch_size"].as_u64().expect("b_δt in meta.json") as usize;
@@ -39,7 +44,12 @@ fn check_run(s: &Scratch, actors: usize) {
     for (i, v) in versions.iter().enumerate() {
         assert_eq!(*v as usize, i + 2, "policy version advances by one per update");
     }
-    assert!(metrics.col("rejected_samples").iter().all(|&r| r == 0.0), "no sample was rejected");
+    let rejected = metrics.col("rejected_samples");
+    if rejections_expected {
+        assert!(rejected.last().copied().unwrap_or(0.0) > 0.0, "the rogue samples were counted");
+    } else {
+        assert!(rejected.iter().all(|&r| r == 0.0), "no sample was rejected");
+    }
     let gs = metrics.col("global_step");
     assert_eq!(*gs.last().expect("rows"), (updates * b) as f64);
     let ckpt = common::policy::PolicyCheckpoint::read(&dir.join("checkpoint.json")).expect("final checkpoint");
@@ -241,4 +251,93 @@ fn check_run_allowing_restarts(s: &Scratch, actors: usize) {
         }
     }
     assert_eq!(restarts_seen, 2, "two restarted actors rejoined");
+}
+
+/// metrics.csv without the columns that measure time.
+fn learning_columns(s: &Scratch) -> Vec<Vec<String>> {
+    let m = Csv::read(&s.run_dir().join("metrics.csv"));
+    let timed = ["wall_s", "charts/SPS", "time/collect_s", "time/update_s"];
+    let keep: Vec<usize> = (0..m.header.len()).filter(|&i| !timed.contains(&m.header[i].as_str())).collect();
+    m.rows.iter().map(|r| keep.iter().map(|&i| r[i].clone()).collect()).collect()
+}
+
+#[test]
+fn the_same_seed_reproduces_the_run_exactly_and_another_seed_does_not() {
+    let runs: Vec<Scratch> = ["seed-a", "seed-b", "seed-c"].iter().map(|n| Scratch::new(n)).collect();
+    for (s, seed) in runs.iter().zip(["3", "3", "4"]) {
+        let out = run_bounded(learner_run(s, &["--total-physics-steps", "48000", "--seed", seed]), LIMIT);
+        assert!(out.status.success(), "learner failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let (a, b, c) = (learning_columns(&runs[0]), learning_columns(&runs[1]), learning_columns(&runs[2]));
+    assert_eq!(a.len(), 3);
+    assert_eq!(a, b, "same seed, same metrics (returns, losses, KL, versions)");
+    assert_ne!(a, c, "another seed gives another run");
+    let ck = |s: &Scratch| common::policy::PolicyCheckpoint::read(&s.run_dir().join("checkpoint.json")).expect("ckpt");
+    assert_eq!(ck(&runs[0]).policy, ck(&runs[1]).policy, "bit-identical final weights");
+}
+
+#[test]
+fn malformed_samples_are_rejected_and_counted_without_harm() {
+    use common::wire::{self, Capacity, RolloutHeader, ServiceNames, Transition, WIRE_VERSION};
+    let s = Scratch::new("rogue");
+    let mut c = learner_run(&s, &["--total-physics-steps", "640000"]);
+    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
+    let mut g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
+    // Join the run's rollout service as a rogue publisher once it exists.
+    let node = wire::node(&s.run_id, "rogue").expect("node");
+    let names = ServiceNames::new(&s.run_id);
+    let start = std::time::Instant::now();
+    let service = loop {
+        if s.run_dir().join("metrics.csv").exists()
+            && let Ok(svc) = wire::rollout_service(&node, &names, Capacity { actors: 2 })
+        {
+            break svc;
+        }
+        assert!(start.elapsed() < LIMIT, "learner never created its services");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let publisher = service.publisher_builder().initial_max_slice_len(2000).create().expect("rogue publisher");
+    let meta = meta(&s.run_dir());
+    let hash = u64::from_str_radix(meta["config_hash"].as_str().expect("hash"), 16).expect("hex");
+    let good = RolloutHeader { wire_version: WIRE_VERSION, config_hash: hash, len: 1000, obs_dim: 9, act_dim: 2, policy_version: 1, ..RolloutHeader::default() };
+    let bad_headers = [
+        RolloutHeader { config_hash: hash ^ 1, ..good },          // another run
+        RolloutHeader { actor_id: 7, ..good },                    // no such actor
+        RolloutHeader { len: 5000, ..good },                      // claims more than it holds
+        RolloutHeader { obs_dim: 3, ..good },                     // wrong sizes
+        RolloutHeader { wire_version: 99, ..good },               // unknown layout
+        RolloutHeader { policy_version: 0, ..good },              // stale
+    ];
+    for h in bad_headers {
+        let mut sample = publisher.loan_slice(10).expect("loan");
+        *sample.user_header_mut() = h;
+        sample.payload_mut().iter_mut().for_each(|t| *t = Transition { reward: f32::NAN, ..Transition::default() });
+        assert_eq!(sample.send().expect("send"), 1, "delivered to the learner");
+    }
+    // Keep the publisher (its samples live in its data segment) until the run ends.
+    let status = loop {
+        if let Some(st) = g.0.try_wait().expect("waitable") {
+            break st;
+        }
+        assert!(start.elapsed() < LIMIT, "run did not finish");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    drop(publisher);
+    assert!(status.success(), "the learner survived malformed samples");
+    let m = Csv::read(&s.run_dir().join("metrics.csv"));
+    assert_eq!(m.col("rejected_samples").last().copied(), Some(6.0), "all six were rejected and counted");
+    check_run_with(&s, 2, true);
+}
+
+#[test]
+fn a_slow_learner_loses_nothing() {
+    let s = Scratch::new("slow");
+    // 40 epochs make each update ~4× slower than the actors' collection.
+    let out = run_bounded(learner_run(&s, &["--total-physics-steps", "48000", "--epochs", "40"]), LIMIT);
+    assert!(out.status.success(), "learner failed: {}", String::from_utf8_lossy(&out.stderr));
+    check_run(&s, 2);
+    for a in 0..2 {
+        let log = std::fs::read_to_string(s.run_dir().join(format!("actor-{a}.log"))).expect("actor log");
+        assert!(log.contains("sent 3 shares, 3000 transitions, 0 undelivered"), "actor {a}: {log}");
+    }
 }
