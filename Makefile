@@ -28,6 +28,13 @@ hparams: build
 test:
 	$(CARGO) test --release --workspace
 
+## Measure every stage and end to end; writes bench/results.json and docs/benchmarks.md.
+## BENCH_ARGS=--quick for a short pass (no 10 M-step run).
+BENCH_ARGS ?=
+bench:
+	$(CARGO) build --release --workspace --bins
+	$(BIN)/dtppo-bench $(BENCH_ARGS)
+
 fmt:
 	$(CARGO) fmt --all
 
