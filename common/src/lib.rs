@@ -4,4 +4,5 @@
 pub mod config;
 pub mod hparams;
 pub mod policy;
+pub mod weights_log;
 pub mod wire;
