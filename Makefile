@@ -10,7 +10,7 @@ SCHEME  ?= dt-aware
 ARGS    ?=
 BIN     := target/release
 
-.PHONY: build run test bench fmt check clean clean-shm hparams
+.PHONY: build run test bench fmt check clean clean-shm hparams robot robot-demo
 
 build:
 	$(CARGO) build --release --bins
@@ -23,6 +23,25 @@ run: build
 ## Resolved b, m, γ, λ under every scheme at DT_MS.
 hparams: build
 	$(BIN)/learner hparams --task $(TASK) --cycle-time-ms $(DT_MS)
+
+## Join a running UR-Reacher-2 learner (make run TASK=ur-reacher-2 DT_MS=40 ACTORS=1
+## ARGS="--no-actors --actor-timeout-s 600") with the UR5 at HOST; RUN=runs/<id>
+## [default: the newest run]. See docs/robot.md.
+HOST    ?=
+RUN     ?=
+robot: build
+	$(if $(HOST),,$(error HOST=<robot address> is required))
+	$(BIN)/actor robot --host $(HOST) $(if $(RUN),--run-dir $(RUN)) $(ARGS)
+
+## Rehearse the robot pipeline here: learner + ur5-emulator + robot actor (Ctrl-C stops all).
+ROBOT_DT_MS ?= 40
+robot-demo: build
+	@id=robot-demo-$$(date +%s)-$$$$; \
+	$(BIN)/ur5-emulator --host 127.0.0.1 & emu=$$!; \
+	$(BIN)/learner run --task ur-reacher-2 --cycle-time-ms $(ROBOT_DT_MS) --actors 1 --no-actors \
+		--run-id $$id --actor-timeout-s 600 $(ARGS) & lrn=$$!; \
+	$(BIN)/actor robot --host 127.0.0.1 --run-dir runs/$$id; rc=$$?; \
+	[ $$rc -eq 0 ] || kill $$lrn 2>/dev/null; wait $$lrn; kill $$emu 2>/dev/null; wait; exit $$rc
 
 ## Every test: unit tests beside the code and the cross-process tests in tests/.
 test:

@@ -26,6 +26,11 @@ enum Cmd {
     Run(RunArgs),
     /// Evaluate a policy for some episodes and print the returns.
     Eval(EvalArgs),
+    /// Draw one episode (.png, .svg or animated .gif): a checkpoint's mean action, or a random
+    /// policy without --checkpoint.
+    Render(RenderArgs),
+    /// Join a running UR-Reacher-2 learner with a real or emulated UR5 over RTDE.
+    Robot(crate::robot::cli::RobotCli),
 }
 
 #[derive(Debug, Args)]
@@ -42,6 +47,12 @@ struct RunArgs {
     /// Seconds without new weights before giving up.
     #[arg(long, default_value_t = 120.0)]
     learner_timeout_s: f64,
+    /// Resume: replay the shares of versions 1..=N from the run's weights log first.
+    #[arg(long, default_value_t = 0)]
+    replay_until: u64,
+    /// Exit when the parent process dies (set by the learner for the actors it launches).
+    #[arg(long)]
+    exit_with_parent: bool,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -81,6 +92,26 @@ struct EvalArgs {
     json: bool,
 }
 
+#[derive(Debug, Args)]
+struct RenderArgs {
+    /// Task to draw: reacher or double-pendulum (its config is configs/<task>.toml).
+    #[arg(long, default_value = "reacher")]
+    task: String,
+    /// Config file [default: configs/<task>.toml].
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Checkpoint (`runs/<id>/checkpoint.json`) whose mean action drives the episode; without
+    /// it the actions are uniform random.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Output file; the extension picks the format: .png, .svg or .gif.
+    #[arg(long, default_value = "episode.png")]
+    out: PathBuf,
+    /// Seed of the episode (the same as `actor eval --seed` for its first episode).
+    #[arg(long, default_value_t = 12345)]
+    seed: u64,
+}
+
 /// Parses flags, sets up logging and runs the chosen command.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -99,6 +130,7 @@ pub fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Cmd::Robot(a) => a.run(),
         Cmd::Run(a) => {
             let run_id = match a.run_id {
                 Some(id) => id,
@@ -114,11 +146,41 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
                 run_id,
                 actor_id: a.actor_id,
                 learner_timeout: Duration::from_secs_f64(a.learner_timeout_s.max(0.1)),
+                replay_until: a.replay_until,
+                exit_with_parent: a.exit_with_parent,
             };
             match run(&args)? {
                 ActorExit::Stopped => Ok(ExitCode::SUCCESS),
                 ActorExit::Interrupted => Ok(ExitCode::from(130)),
             }
+        }
+        Cmd::Render(a) => {
+            let task = common::config::Task::ALL
+                .into_iter()
+                .find(|t| t.name() == a.task)
+                .with_context(|| format!("unknown --task {}; allowed: reacher, double-pendulum", a.task))?;
+            let config = a.config.unwrap_or_else(|| PathBuf::from(format!("configs/{}.toml", task.name().replace('-', "_"))));
+            let mut o = Overrides::default();
+            o.set("task", Some(task.name()));
+            let r = RunConfig::load(&config, &o)?.resolve()?;
+            let policy = match &a.checkpoint {
+                Some(path) => {
+                    let ck = PolicyCheckpoint::read(path).with_context(|| format!("reading {}", path.display()))?;
+                    anyhow::ensure!(
+                        ck.obs_dim == r.obs_dim && ck.act_dim == r.act_dim,
+                        "checkpoint sizes obs {} act {} do not match task {}",
+                        ck.obs_dim,
+                        ck.act_dim,
+                        task.name()
+                    );
+                    Some(ck.flat_policy().context("checkpoint weights do not fit its sizes")?)
+                }
+                None => None,
+            };
+            let episode = crate::render::record(&r, policy.as_ref(), a.seed)?;
+            episode.write(&a.out)?;
+            println!("{}\nwrote {}", episode.title(), a.out.display());
+            Ok(ExitCode::SUCCESS)
         }
         Cmd::Eval(a) => {
             let mut o = Overrides::default();

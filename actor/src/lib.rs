@@ -3,6 +3,7 @@
 //! robot module drives a real or emulated UR5 over RTDE.
 pub mod cli;
 pub mod env;
+pub mod render;
 pub mod robot;
 pub mod rollout;
 pub mod run;

@@ -29,6 +29,10 @@ pub struct ActorArgs {
     pub actor_id: usize,
     /// Give up when no new weights arrive for this long.
     pub learner_timeout: Duration,
+    /// Replay shares for versions 1..=this from `weights.log` before joining (resume); 0: none.
+    pub replay_until: u64,
+    /// Exit when the parent process (the learner that launched this actor) dies.
+    pub exit_with_parent: bool,
 }
 
 /// Why an actor stopped with an error.
@@ -62,6 +66,9 @@ pub enum ActorError {
     /// The environment could not be built.
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// Replaying the weights log for a resume failed.
+    #[error("cannot replay to resume: {0}")]
+    Replay(String),
     /// No weights for too long.
     #[error("no new weights from the learner for {0:?}; is it running?")]
     LearnerGone(Duration),
@@ -115,6 +122,68 @@ impl Sampler {
         }
         gaussian_log_prob(&action[..n], &mean[..n], log_std)
     }
+}
+
+/// Steps `stepper` with the policy for one share, writing each transition in place into
+/// `slots` and the share's episode statistics into `header`.
+fn collect<'a, E: crate::env::Env>(
+    stepper: &mut Repeated<E>,
+    sampler: &mut Sampler,
+    r: &Resolved,
+    next_index: &mut u64,
+    header: &mut RolloutHeader,
+    slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
+) {
+    let mut final_obs = [0f32; MAX_OBS];
+    for slot in slots {
+        let mut t = Transition { index: *next_index, ..Transition::default() };
+        *next_index += 1;
+        t.obs[..r.obs_dim].copy_from_slice(stepper.obs());
+        t.log_prob = sampler.sample(stepper.obs(), &mut t.action);
+        let (step, end) = stepper.step(&t.action[..r.act_dim], &mut final_obs);
+        t.reward = step.reward;
+        t.physics_steps = step.physics_steps;
+        t.flags = if step.terminated { FLAG_TERMINATED } else { 0 } | if step.truncated { FLAG_TRUNCATED } else { 0 };
+        if step.truncated {
+            t.final_obs = final_obs;
+        }
+        if let Some(e) = end {
+            header.episodes += 1;
+            header.episode_return_sum += e.episode_return;
+            header.episode_length_sum += e.physics_steps;
+        }
+        slot.write(t);
+    }
+}
+
+/// Rebuilds the actor's state for a resumed run: collects (and discards) its shares for
+/// versions 1..=`replay_until` with the exact weights the learner logged, which leaves
+/// environment, noise and counters bit for bit where the interrupted run had them.
+fn replay<E: crate::env::Env>(
+    args: &ActorArgs,
+    r: &Resolved,
+    stepper: &mut Repeated<E>,
+    sampler: &mut Sampler,
+    next_index: &mut u64,
+) -> Result<u64, ActorError> {
+    let path = args.run_dir.join("weights.log");
+    let records = common::weights_log::read_all(&path)
+        .map_err(|e| ActorError::Replay(format!("cannot read {}: {e}", path.display())))?;
+    let share = r.share(args.actor_id);
+    let mut scratch = vec![std::mem::MaybeUninit::<Transition>::uninit(); share];
+    for v in 1..=args.replay_until {
+        let rec = records
+            .iter()
+            .find(|rec| rec.version == v)
+            .ok_or_else(|| ActorError::Replay(format!("{} has no weights for version {v}", path.display())))?;
+        if !sampler.policy_mut().set_weights(&rec.weights) {
+            return Err(ActorError::Replay(format!("version {v} has {} weights", rec.weights.len())));
+        }
+        let mut header = RolloutHeader::default();
+        collect(stepper, sampler, r, next_index, &mut header, scratch.iter_mut());
+    }
+    tracing::info!(actor = args.actor_id, versions = args.replay_until, "replayed to resume");
+    Ok(args.replay_until)
 }
 
 /// What differs between the learner's weights header and this actor's run, if anything.
@@ -185,7 +254,10 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     let mut stats = SendStats::default();
     let mut version = 0u64;
     let mut next_index = 0u64;
-    let mut final_obs = [0f32; MAX_OBS];
+    if args.replay_until > 0 {
+        version = replay(args, &r, &mut stepper, &mut sampler, &mut next_index)?;
+    }
+    let parent = std::os::unix::process::parent_id();
     loop {
         // Wait for weights newer than the ones the last share used.
         let waited = Instant::now();
@@ -219,6 +291,11 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
                 stats.report(args.actor_id, stepper.nonfinite_resets());
                 return Ok(ActorExit::Interrupted);
             }
+            if args.exit_with_parent && std::os::unix::process::parent_id() != parent {
+                // The learner that launched us is gone (we were re-parented): stop.
+                stats.report(args.actor_id, stepper.nonfinite_resets());
+                return Err(ActorError::LearnerGone(waited.elapsed()));
+            }
             if waited.elapsed() > args.learner_timeout {
                 return Err(ActorError::LearnerGone(args.learner_timeout));
             }
@@ -239,26 +316,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
             incarnation,
             ..RolloutHeader::default()
         };
-        for slot in sample.payload_mut().iter_mut() {
-            let mut t = Transition { index: next_index, ..Transition::default() };
-            next_index += 1;
-            t.obs[..r.obs_dim].copy_from_slice(stepper.obs());
-            t.log_prob = sampler.sample(stepper.obs(), &mut t.action);
-            let (step, end) = stepper.step(&t.action[..r.act_dim], &mut final_obs);
-            t.reward = step.reward;
-            t.physics_steps = step.physics_steps;
-            t.flags =
-                if step.terminated { FLAG_TERMINATED } else { 0 } | if step.truncated { FLAG_TRUNCATED } else { 0 };
-            if step.truncated {
-                t.final_obs = final_obs;
-            }
-            if let Some(e) = end {
-                header.episodes += 1;
-                header.episode_return_sum += e.episode_return;
-                header.episode_length_sum += e.physics_steps;
-            }
-            slot.write(t);
-        }
+        collect(&mut stepper, &mut sampler, &r, &mut next_index, &mut header, sample.payload_mut().iter_mut());
         header.bootstrap_obs[..r.obs_dim].copy_from_slice(stepper.obs());
         header.nonfinite_resets = stepper.nonfinite_resets();
         *sample.user_header_mut() = header;

@@ -2,13 +2,13 @@
 
 use common::config::Task;
 
-use crate::env::{Env, PhysicsStep, reacher::Reacher};
+use crate::env::{Env, PhysicsStep, double_pendulum::DoublePendulum, reacher::Reacher};
 
 /// Why an environment could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     /// The task has no environment in this build yet.
-    #[error("task `{0}` has no environment yet; allowed: reacher")]
+    #[error("task `{0}` has no environment yet; allowed: reacher, double-pendulum")]
     Unsupported(&'static str),
 }
 
@@ -16,7 +16,8 @@ pub enum EnvError {
 pub fn make(task: Task, physics_dt_s: f32) -> Result<Box<dyn Env>, EnvError> {
     match task {
         Task::Reacher => Ok(Box::new(Reacher::new(physics_dt_s))),
-        Task::DoublePendulum | Task::UrReacher2 => Err(EnvError::Unsupported(task.name())),
+        Task::DoublePendulum => Ok(Box::new(DoublePendulum::new(physics_dt_s))),
+        Task::UrReacher2 => Err(EnvError::Unsupported(task.name())),
     }
 }
 

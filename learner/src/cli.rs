@@ -1,7 +1,7 @@
 //! Command line of the `learner` binary: `run` (train, launching the actors) and
 //! `hparams` (print the resolved hyper-parameters of every scheme).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -85,6 +85,46 @@ pub struct ConfigArgs {
 }
 
 impl ConfigArgs {
+    /// Whether no config file or field flag was given.
+    pub fn is_empty(&self) -> bool {
+        let ConfigArgs {
+            config,
+            task,
+            cycle_time_ms,
+            ref_cycle_time_ms,
+            physics_dt_ms,
+            scheme,
+            batch_size,
+            minibatch_size,
+            gamma,
+            gae_lambda,
+            epochs,
+            learning_rate,
+            truncation,
+            actors,
+            total_physics_steps,
+            seed,
+            set,
+        } = self;
+        config.is_none()
+            && task.is_none()
+            && cycle_time_ms.is_none()
+            && ref_cycle_time_ms.is_none()
+            && physics_dt_ms.is_none()
+            && scheme.is_none()
+            && batch_size.is_none()
+            && minibatch_size.is_none()
+            && gamma.is_none()
+            && gae_lambda.is_none()
+            && epochs.is_none()
+            && learning_rate.is_none()
+            && truncation.is_none()
+            && actors.is_none()
+            && total_physics_steps.is_none()
+            && seed.is_none()
+            && set.is_empty()
+    }
+
     /// Loads the file, applies the flags, validates and resolves.
     pub fn resolve(&self) -> anyhow::Result<Resolved> {
         let path = match (&self.config, &self.task) {
@@ -141,6 +181,13 @@ struct RunArgs {
     /// Most actor restarts before the run gives up.
     #[arg(long, default_value_t = 100)]
     max_restarts: u64,
+    /// Checkpoint every this many updates (and at the end); 0: only at the end.
+    #[arg(long, default_value_t = 10)]
+    checkpoint_every: u64,
+    /// Continue the run in this folder (`runs/<id>`) from its newest intact checkpoint;
+    /// the config is the run's own (config flags are refused).
+    #[arg(long, value_name = "RUN_DIR")]
+    resume: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -187,8 +234,37 @@ fn default_run_id(r: &Resolved) -> String {
 }
 
 fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
-    let resolved = a.config.resolve()?;
-    let run_id = a.run_id.clone().unwrap_or_else(|| default_run_id(&resolved));
+    let (resolved, run_id, runs_dir, resume) = match &a.resume {
+        None => {
+            let resolved = a.config.resolve()?;
+            let run_id = a.run_id.clone().unwrap_or_else(|| default_run_id(&resolved));
+            (resolved, run_id, a.runs_dir.clone(), None)
+        }
+        Some(dir) => {
+            anyhow::ensure!(
+                a.config.is_empty() && a.run_id.is_none(),
+                "--resume continues {} with its own config.toml; drop the config flags and --run-id",
+                dir.display()
+            );
+            let cfg = RunConfig::load(&dir.join("config.toml"), &Overrides::default())
+                .with_context(|| format!("--resume {}: not a run folder", dir.display()))?;
+            let resolved = cfg.resolve()?;
+            let run_id = dir
+                .file_name()
+                .and_then(|n| n.to_str())
+                .with_context(|| format!("--resume {}: folder has no name", dir.display()))?
+                .to_owned();
+            let runs_dir = dir.parent().map(Path::to_path_buf).unwrap_or_default();
+            let (state, damaged) = crate::resume::latest(dir)?;
+            for d in damaged {
+                eprintln!("warning: {d}; using an older checkpoint");
+            }
+            eprintln!("resuming {} from update {} (policy version {})", dir.display(), state.update, state.version);
+            // Whatever a killed run left in its iceoryx2 domain is stale now.
+            common::wire::remove_run_leftovers(&run_id);
+            (resolved, run_id, runs_dir, Some(state))
+        }
+    };
     if run_id.is_empty() || !run_id.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
         anyhow::bail!("invalid value for `run_id`: {run_id:?}; allowed: letters, digits, '-', '_', '.'");
     }
@@ -208,8 +284,10 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     eprintln!("{}", table(&resolved));
     let opts = TrainOptions {
         resolved,
-        runs_dir: a.runs_dir,
+        runs_dir,
         run_id,
+        checkpoint_every: a.checkpoint_every,
+        resume,
         actor_bin,
         progress: !a.quiet,
         actor_timeout: Duration::from_secs_f64(a.actor_timeout_s.max(0.1)),

@@ -2,7 +2,9 @@
 //! iceoryx2, weights broadcast back, metrics and checkpoints in a run folder.
 pub mod checkpoint;
 pub mod cli;
+mod fused;
 pub mod gae;
 pub mod metrics;
 pub mod ppo;
+pub mod resume;
 pub mod train;

@@ -136,6 +136,23 @@ impl RunFiles {
         })
     }
 
+    /// Reopens the run folder of a resumed run: `metrics.csv` and `batches.csv` keep their
+    /// rows up to `update` and are appended to; `meta.json` gets the resume recorded.
+    pub fn reopen(runs_dir: &Path, run_id: &str, update: u64) -> Result<RunFiles, TrainError> {
+        let dir = runs_dir.join(run_id);
+        let append = |name: &str| -> Result<Mutex<BufWriter<File>>, TrainError> {
+            let p = dir.join(name);
+            crate::resume::cut_csv(&p, update).map_err(io("cut", &p))?;
+            let f = std::fs::OpenOptions::new().append(true).open(&p).map_err(io("open", &p))?;
+            Ok(Mutex::new(BufWriter::new(f)))
+        };
+        let resumes = dir.join("resumes.jsonl");
+        let line = serde_json::json!({"from_update": update, "git_hash": git_hash(), "command": std::env::args().collect::<Vec<_>>()});
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&resumes).map_err(io("open", &resumes))?;
+        writeln!(f, "{line}").map_err(io("write", &resumes))?;
+        Ok(RunFiles { metrics: append("metrics.csv")?, audit: append("batches.csv")?, dir })
+    }
+
     /// The run folder.
     pub fn dir(&self) -> &Path {
         &self.dir

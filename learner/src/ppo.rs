@@ -17,17 +17,23 @@
 //!   as `torch.Tensor.std`), then `epochs` passes of shuffled minibatches, one Adam step each.
 
 use burn::module::{Module, Param};
-use burn::nn::Linear;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::activation::sigmoid;
-use burn::tensor::{Device, Int, Tensor, TensorData};
-use common::policy::{HIDDEN, PolicyShape};
+use burn::tensor::{Device, Tensor, TensorData};
+#[cfg(test)]
+use common::policy::HIDDEN;
+use common::policy::PolicyShape;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, RngCore};
 use rand_chacha::ChaCha8Rng;
 
+use crate::fused;
+
+mod state;
+pub use state::PpoState;
+
 /// ln √(2π), the constant of a unit Gaussian's log density (same as `common::policy`).
+#[cfg(test)]
 const HALF_LN_2PI: f32 = 0.918_938_5;
 
 /// Hyper-parameters of one PPO learner (the paper's values in parentheses).
@@ -211,71 +217,26 @@ pub fn normalize_advantages(adv: &[f32]) -> Vec<f32> {
     adv.iter().map(|&a| ((f64::from(a) - mean) / denom) as f32).collect()
 }
 
-/// Gaussian policy: MLP mean head and a state-independent log σ.
-#[derive(Module, Debug)]
-struct PolicyNet {
-    l1: Linear,
-    l2: Linear,
-    l3: Linear,
-    /// `[act]`
-    log_std: Param<Tensor<1>>,
-}
-
-/// State-value MLP.
-#[derive(Module, Debug)]
-struct ValueNet {
-    l1: Linear,
-    l2: Linear,
-    l3: Linear,
-}
-
-/// Both nets in one module so that one Adam steps all parameters together.
+/// The trainable parameters of both nets as one flat vector (see [`fused`] for the layout:
+/// the policy in [`common::policy`]'s flat layout, then the value net `w1,b1,w2,b2,w3,b3`).
+///
+/// One burn parameter rather than thirteen `Linear` tensors so that one Adam step is a
+/// dozen elementwise ops over ~10k floats instead of thirteen times that many small ones;
+/// Adam is elementwise, so the result is the same as stepping the blocks separately.
 #[derive(Module, Debug)]
 struct ActorCritic {
-    policy: PolicyNet,
-    value: ValueNet,
+    /// `[P]`
+    params: Param<Tensor<1>>,
 }
 
-/// tanh as `2σ(2x) − 1`: equal to within ~1e-7 absolute. flex's `tanh` is a scalar libm
-/// call (~10 ns/element) that autodiff evaluates twice per step (the backward recomputes
-/// it, then squares via `powi`); with it tanh was half of an update's time and the
-/// b = 2000 / m = 50 update ran at ~64k sample-epochs/s instead of ~97k with this form.
+/// tanh as `2σ(2x) − 1` (the burn reference graph; flex's own `tanh` is a slow scalar call).
+#[cfg(test)]
 fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
-}
-
-impl PolicyNet {
-    /// Gaussian mean for a batch of observations.
-    fn mean(&self, obs: Tensor<2>) -> Tensor<2> {
-        let h = tanh(self.l1.forward(obs)); // [n, 64]
-        let h = tanh(self.l2.forward(h)); // [n, 64]
-        self.l3.forward(h) // [n, act]
-    }
-
-    /// log π(a|s) summed over action dimensions, including the −ln√(2π) constant so that it
-    /// is comparable with the actors' `gaussian_log_prob`.
-    fn log_prob(&self, obs: Tensor<2>, act: Tensor<2>) -> Tensor<1> {
-        let [n, act_dim] = act.dims();
-        let mean = self.mean(obs); // [n, act]
-        let log_std = self.log_std.val(); // [act]
-        let inv_std = log_std.clone().neg().exp().reshape([1, act_dim]); // [1, act]
-        let z = (act - mean) * inv_std; // [n, act]
-        let quad = z.square().sum_dim(1).reshape([n]).mul_scalar(-0.5); // [n]
-        let norm = log_std.sum().add_scalar(act_dim as f32 * HALF_LN_2PI); // [1]
-        quad - norm // [n]
-    }
-}
-
-impl ValueNet {
-    fn forward(&self, obs: Tensor<2>) -> Tensor<1> {
-        let n = obs.dims()[0];
-        let h = tanh(self.l1.forward(obs)); // [n, 64]
-        let h = tanh(self.l2.forward(h)); // [n, 64]
-        self.l3.forward(h).reshape([n]) // [n]
-    }
+    burn::tensor::activation::sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
 }
 
 /// One minibatch, already on the device (inputs carry no autodiff).
+#[cfg(test)]
 struct Minibatch {
     obs: Tensor<2>,      // [n, obs]
     act: Tensor<2>,      // [n, act]
@@ -284,22 +245,43 @@ struct Minibatch {
     ret: Tensor<1>,      // [n]
 }
 
+#[cfg(test)]
 impl ActorCritic {
-    /// Returns the differentiable total loss `[1]` and the detached stats
+    /// One MLP of the flat vector as a burn graph: `tanh(tanh(x W1 + b1) W2 + b2) W3 + b3`.
+    fn mlp(&self, at: &fused::MlpAt, x: Tensor<2>) -> Tensor<2> {
+        let p = self.params.val();
+        let block = |from: usize, to: usize| p.clone().narrow(0, from, to - from);
+        let (i, o, h) = (at.d_in, at.d_out, HIDDEN[0]);
+        let layer = |x: Tensor<2>, w: usize, b: usize, end: usize, d_in: usize, d_out: usize| {
+            x.matmul(block(w, b).reshape([d_in, d_out])) + block(b, end).reshape([1, d_out])
+        };
+        let x = tanh(layer(x, at.w1, at.b1, at.w2, i, h)); // [n, 64]
+        let x = tanh(layer(x, at.w2, at.b2, at.w3, h, h)); // [n, 64]
+        layer(x, at.w3, at.b3, at.end, h, o) // [n, out]
+    }
+
+    /// The PPO loss as a burn autodiff graph: the specification [`fused::loss_and_grad`] is
+    /// tested against. Returns the differentiable total loss `[1]` and the detached stats
     /// `[pg_loss, v_loss, approx_kl, clipfrac]` `[4]`.
-    fn loss(&self, mb: Minibatch, clip: f32, vf_coef: f32) -> (Tensor<1>, Tensor<1>) {
+    fn loss(&self, l: &fused::Layout, mb: Minibatch, clip: f32, vf_coef: f32) -> (Tensor<1>, Tensor<1>) {
         let Minibatch { obs, act, old_logp, adv, ret } = mb;
-        let new_logp = self.policy.log_prob(obs.clone(), act); // [n]
+        let [n, act_dim] = act.dims();
+        let mean = self.mlp(&l.policy, obs.clone()); // [n, act]
+        let log_std = self.params.val().narrow(0, l.log_std, act_dim); // [act]
+        let inv_std = log_std.clone().neg().exp().reshape([1, act_dim]); // [1, act]
+        let z = (act - mean) * inv_std; // [n, act]
+        let quad = z.square().sum_dim(1).reshape([n]).mul_scalar(-0.5); // [n]
+        let norm = log_std.sum().add_scalar(act_dim as f32 * HALF_LN_2PI); // [1]
+        let new_logp = quad - norm; // [n]
         let logratio = new_logp - old_logp; // [n]
         let ratio = logratio.clone().exp(); // [n]
         let pg1 = ratio.clone() * adv.clone().neg(); // [n]
         let pg2 = ratio.clone().clamp(1.0 - clip, 1.0 + clip) * adv.neg(); // [n]
         let pg_loss = pg1.max_pair(pg2).mean(); // [1]
-        let v = self.value.forward(obs); // [n]
+        let v = self.mlp(&l.value, obs).reshape([n]); // [n]
         let v_loss = (v - ret).square().mean(); // [1]
         let loss = pg_loss.clone() + v_loss.clone().mul_scalar(vf_coef); // [1]
 
-        // Diagnostics without autodiff, so they add nothing to the backward graph.
         let logratio = logratio.inner(); // [n]
         let ratio = ratio.inner(); // [n]
         let approx_kl = (ratio.clone().sub_scalar(1.0) - logratio).mean(); // [1]
@@ -309,17 +291,63 @@ impl ActorCritic {
     }
 }
 
+/// Minibatches of at least this many rows run the policy and value halves of the fused step
+/// on two threads (below it, the join costs more than it saves).
+const PARALLEL_MIN_ROWS: usize = 128;
+
+/// One epoch's shuffled copy of the batch, reused across epochs and updates.
+#[derive(Debug, Default, Clone)]
+struct EpochRows {
+    obs: Vec<f32>,  // [b, obs]
+    act: Vec<f32>,  // [b, act]
+    logp: Vec<f32>, // [b]
+    adv: Vec<f32>,  // [b]
+    ret: Vec<f32>,  // [b]
+}
+
+impl EpochRows {
+    /// Rows `perm[0], perm[1], …` of the batch (with `adv` already normalised).
+    fn gather(&mut self, batch: &Batch, adv: &[f32], perm: &[usize], o: usize, a: usize) {
+        for v in [&mut self.obs, &mut self.act, &mut self.logp, &mut self.adv, &mut self.ret] {
+            v.clear();
+        }
+        for &r in perm {
+            self.obs.extend_from_slice(&batch.obs[r * o..(r + 1) * o]);
+            self.act.extend_from_slice(&batch.actions[r * a..(r + 1) * a]);
+            self.logp.push(batch.log_probs[r]);
+            self.adv.push(adv[r]);
+            self.ret.push(batch.returns[r]);
+        }
+    }
+
+    /// Rows `start..start + len` as one minibatch.
+    fn rows(&self, start: usize, len: usize, o: usize, a: usize) -> fused::MinibatchRows<'_> {
+        let end = start + len;
+        fused::MinibatchRows {
+            obs: &self.obs[start * o..end * o],
+            act: &self.act[start * a..end * a],
+            old_logp: &self.logp[start..end],
+            adv: &self.adv[start..end],
+            ret: &self.ret[start..end],
+        }
+    }
+}
+
 /// The PPO learner: policy and value MLPs, one Adam over both, the device and the shuffle RNG.
 pub struct Ppo {
     cfg: PpoConfig,
     shape: PolicyShape,
+    layout: fused::Layout,
     /// Autodiff device the parameters live on.
     device: Device,
-    /// The same device without autodiff, for inputs and inference.
+    /// The same device without autodiff, for gradients handed to the optimiser.
     plain: Device,
     model: ActorCritic,
     optim: ModuleOptimizer,
     rng: ChaCha8Rng,
+    /// Scratch of the fused step and the epoch copy, kept so updates do not reallocate.
+    ws: fused::Workspace,
+    epoch: EpochRows,
 }
 
 impl std::fmt::Debug for Ppo {
@@ -328,32 +356,39 @@ impl std::fmt::Debug for Ppo {
     }
 }
 
-/// A `Linear` with framework-default init drawn from `rng`; `last` applies the paper's
+/// Fills one layer's block of the flat parameters with framework-default init drawn from
+/// `rng` (`U(-1/√fan_in, 1/√fan_in)`, weights then bias); `last` applies the paper's
 /// last-layer rule (weights × 0.1, bias 0).
-fn init_linear(rng: &mut ChaCha8Rng, d_in: usize, d_out: usize, last: bool, device: &Device) -> Linear {
-    let k = 1.0 / (d_in as f32).sqrt();
+fn init_linear(rng: &mut ChaCha8Rng, w: &mut [f32], b: &mut [f32], last: bool) {
+    let k = 1.0 / ((w.len() / b.len()) as f32).sqrt();
     let scale = if last { 0.1 } else { 1.0 };
-    let w: Vec<f32> = (0..d_in * d_out).map(|_| rng.random_range(-k..k) * scale).collect();
+    for x in w {
+        *x = rng.random_range(-k..k) * scale;
+    }
     // Drawn even when zeroed so the stream does not depend on `last`.
-    let b: Vec<f32> = (0..d_out).map(|_| rng.random_range(-k..k)).map(|x| if last { 0.0 } else { x }).collect();
-    linear_from(&w, &b, d_in, d_out, device)
-}
-
-fn linear_from(w: &[f32], b: &[f32], d_in: usize, d_out: usize, device: &Device) -> Linear {
-    Linear {
-        weight: Param::from_tensor(Tensor::from_data(TensorData::new(w.to_vec(), [d_in, d_out]), device)), // [in, out]
-        bias: Some(Param::from_tensor(Tensor::from_data(TensorData::new(b.to_vec(), [d_out]), device))),   // [out]
+    for x in b {
+        let v = rng.random_range(-k..k);
+        *x = if last { 0.0 } else { v };
     }
 }
 
-fn param_to_host<const D: usize>(p: &Param<Tensor<D>>, out: &mut Vec<f32>) {
-    let data = p.val().into_data();
-    out.extend_from_slice(data.as_slice::<f32>().expect("parameters should be f32"));
+/// Framework-default init of one MLP's blocks inside `p`.
+fn init_mlp(rng: &mut ChaCha8Rng, p: &mut [f32], at: &fused::MlpAt) {
+    let (w1, rest) = p[at.w1..at.end].split_at_mut(at.b1 - at.w1);
+    let (b1, rest) = rest.split_at_mut(at.w2 - at.b1);
+    let (w2, rest) = rest.split_at_mut(at.b2 - at.w2);
+    let (b2, rest) = rest.split_at_mut(at.w3 - at.b2);
+    let (w3, b3) = rest.split_at_mut(at.b3 - at.w3);
+    init_linear(rng, w1, b1, false);
+    init_linear(rng, w2, b2, false);
+    init_linear(rng, w3, b3, true);
 }
 
-fn linear_to_host(l: &Linear, out: &mut Vec<f32>) {
-    param_to_host(&l.weight, out);
-    param_to_host(l.bias.as_ref().expect("every layer is built with a bias"), out);
+/// The parameters' current values on the host.
+fn read_params(model: &ActorCritic, out: &mut Vec<f32>) {
+    let data = model.params.val().into_data();
+    out.clear();
+    out.extend_from_slice(data.as_slice::<f32>().expect("parameters should be f32"));
 }
 
 /// Replaces a parameter's value, keeping its id (and with it the optimiser state).
@@ -367,31 +402,6 @@ fn set_param<const D: usize>(
     p.map(|_| t)
 }
 
-fn set_linear(l: Linear, w: &[f32], b: &[f32], device: &Device) -> Linear {
-    let [d_in, d_out] = l.weight.shape().dims();
-    let bias = l.bias.expect("every layer is built with a bias");
-    Linear { weight: set_param(l.weight, w, [d_in, d_out], device), bias: Some(set_param(bias, b, [d_out], device)) }
-}
-
-/// Whether the running sums of the policy and value losses (`acc[0..2]`) are finite.
-fn sums_finite(acc: &Tensor<1>) -> bool {
-    let sums = acc.to_data();
-    let sums = sums.as_slice::<f32>().expect("stats should be f32");
-    sums[0].is_finite() && sums[1].is_finite()
-}
-
-/// Offsets of the value net's blocks in its flat layout `w1,b1,w2,b2,w3,b3`.
-fn value_layout(obs_dim: usize) -> [usize; 7] {
-    let [h1, h2] = HIDDEN;
-    let w1 = 0;
-    let b1 = w1 + obs_dim * h1;
-    let w2 = b1 + h1;
-    let b2 = w2 + h1 * h2;
-    let w3 = b2 + h2;
-    let b3 = w3 + h2;
-    [w1, b1, w2, b2, w3, b3, b3 + 1]
-}
-
 impl Ppo {
     /// A fresh learner; deterministic given `cfg.seed`.
     ///
@@ -402,22 +412,29 @@ impl Ppo {
         let device = Device::flex().autodiff();
         let plain = device.clone().inner();
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let [h1, h2] = HIDDEN;
         let (o, a) = (cfg.obs_dim, cfg.act_dim);
-        let policy = PolicyNet {
-            l1: init_linear(&mut rng, o, h1, false, &device),
-            l2: init_linear(&mut rng, h1, h2, false, &device),
-            l3: init_linear(&mut rng, h2, a, true, &device),
-            log_std: Param::from_tensor(Tensor::zeros([a], &device)), // [act]
-        };
-        let value = ValueNet {
-            l1: init_linear(&mut rng, o, h1, false, &device),
-            l2: init_linear(&mut rng, h1, h2, false, &device),
-            l3: init_linear(&mut rng, h2, 1, true, &device),
-        };
+        let layout = fused::Layout::new(o, a);
+        // Same draws, in the same order, as one `Linear` per layer: policy l1..l3, then
+        // value l1..l3; log σ starts at 0.
+        let mut p = vec![0f32; layout.len];
+        init_mlp(&mut rng, &mut p, &layout.policy);
+        init_mlp(&mut rng, &mut p, &layout.value);
+        let params = Param::from_tensor(Tensor::from_data(TensorData::new(p, [layout.len]), &device)); // [P]
         let optim = AdamConfig::new().with_epsilon(1e-8).init();
         let shape = PolicyShape { obs_dim: o, act_dim: a };
-        Self { cfg, shape, device, plain, model: ActorCritic { policy, value }, optim, rng }
+        debug_assert_eq!(layout.policy_len(), shape.flat_len());
+        Self {
+            cfg,
+            shape,
+            layout,
+            device,
+            plain,
+            model: ActorCritic { params },
+            optim,
+            rng,
+            ws: fused::Workspace::default(),
+            epoch: EpochRows::default(),
+        }
     }
 
     /// The configuration this learner was built with.
@@ -430,6 +447,12 @@ impl Ppo {
         self.shape
     }
 
+    fn host_params(&self) -> Vec<f32> {
+        let mut p = Vec::with_capacity(self.layout.len);
+        read_params(&self.model, &mut p);
+        p
+    }
+
     /// V(s) for `n = obs.len() / obs_dim` rows, without an autodiff graph.
     pub fn values(&self, obs: &[f32]) -> Vec<f32> {
         let n = obs.len() / self.cfg.obs_dim;
@@ -437,29 +460,26 @@ impl Ppo {
         if n == 0 {
             return Vec::new();
         }
-        let x = Tensor::<2>::from_data(
-            TensorData::new(obs[..n * self.cfg.obs_dim].to_vec(), [n, self.cfg.obs_dim]),
-            &self.plain,
-        ); // [n, obs]
-        let v = self.model.value.valid().forward(x); // [n]
-        v.into_data().try_into_vec::<f32>().expect("values should be f32")
+        let mut out = vec![0f32; n];
+        fused::values(&self.layout, &self.host_params(), &obs[..n * self.cfg.obs_dim], &mut out);
+        out
     }
 
-    /// Policy means for `n` rows through the burn network, without an autodiff graph.
+    /// Policy means for `n` rows (the learner's forward pass, as trained), without autodiff.
     pub fn policy_means(&self, obs: &[f32]) -> Vec<f32> {
         let n = obs.len() / self.cfg.obs_dim;
         if n == 0 {
             return Vec::new();
         }
-        let x = Tensor::<2>::from_data(
-            TensorData::new(obs[..n * self.cfg.obs_dim].to_vec(), [n, self.cfg.obs_dim]),
-            &self.plain,
-        ); // [n, obs]
-        let m = self.model.policy.valid().mean(x); // [n, act]
-        m.into_data().try_into_vec::<f32>().expect("means should be f32")
+        let mut out = vec![0f32; n * self.cfg.act_dim];
+        fused::policy_means(&self.layout, &self.host_params(), &obs[..n * self.cfg.obs_dim], &mut out);
+        out
     }
 
     /// One PPO update: normalise advantages, then `epochs` × `num_minibatches` Adam steps.
+    ///
+    /// Each step's loss and gradient come from [`fused::loss_and_grad`] (the burn graph's
+    /// maths, hand-differentiated) and are applied by burn's Adam.
     ///
     /// # Panics
     /// If the batch's fields do not hold b rows of this learner's sizes (see [`Batch::check`]).
@@ -472,134 +492,106 @@ impl Ppo {
         let m = self.cfg.num_minibatches.clamp(1, b);
         let adv = normalize_advantages(&batch.advantages);
 
-        // Batch tensors, created once per update on the plain device.
-        let dev = &self.plain;
-        let obs = Tensor::<2>::from_data(TensorData::new(batch.obs.clone(), [b, o]), dev); // [b, obs]
-        let act = Tensor::<2>::from_data(TensorData::new(batch.actions.clone(), [b, a]), dev); // [b, act]
-        let logp = Tensor::<1>::from_data(TensorData::new(batch.log_probs.clone(), [b]), dev); // [b]
-        let adv = Tensor::<1>::from_data(TensorData::new(adv, [b]), dev); // [b]
-        let ret = Tensor::<1>::from_data(TensorData::new(batch.returns.clone(), [b]), dev); // [b]
-
         // Minibatch sizes differ by at most one: the first b % m get one extra row.
         let (base, extra) = (b / m, b % m);
-        let mut perm: Vec<i64> = (0..b as i64).collect();
+        let parallel = base >= PARALLEL_MIN_ROWS;
+        let mut perm: Vec<usize> = (0..b).collect();
         // One draw from the learner's RNG per update seeds this update's shuffles, so the
         // stream stays aligned whether or not an update stops early.
         let mut rng = ChaCha8Rng::seed_from_u64(self.rng.next_u64());
 
         let optim_before = self.optim.clone();
         let mut model = self.model.clone();
-        let mut acc = Tensor::<1>::zeros([4], dev); // [4]
+        let len = self.layout.len;
+        let mut params = Vec::with_capacity(len);
+        read_params(&model, &mut params);
+        let mut grad = vec![0f32; len];
+        let mut acc = [0f32; 4];
         let lr = self.cfg.learning_rate;
         for _ in 0..self.cfg.epochs {
             perm.shuffle(&mut rng);
-            let idx = Tensor::<1, Int>::from_data(TensorData::new(perm.clone(), [b]), dev); // [b]
-            // One gather per epoch per field; minibatches are then contiguous row ranges.
-            let e_obs = obs.clone().select(0, idx.clone()); // [b, obs]
-            let e_act = act.clone().select(0, idx.clone()); // [b, act]
-            let e_logp = logp.clone().select(0, idx.clone()); // [b]
-            let e_adv = adv.clone().select(0, idx.clone()); // [b]
-            let e_ret = ret.clone().select(0, idx); // [b]
+            // One gather per epoch; minibatches are then contiguous row ranges.
+            self.epoch.gather(batch, &adv, &perm, o, a);
             let mut start = 0;
             for k in 0..m {
-                let len = base + usize::from(k < extra);
-                let mb = Minibatch {
-                    obs: e_obs.clone().narrow(0, start, len),       // [n, obs]
-                    act: e_act.clone().narrow(0, start, len),       // [n, act]
-                    old_logp: e_logp.clone().narrow(0, start, len), // [n]
-                    adv: e_adv.clone().narrow(0, start, len),       // [n]
-                    ret: e_ret.clone().narrow(0, start, len),       // [n]
-                };
-                start += len;
-                let (loss, stats) = model.loss(mb, self.cfg.clip_coef, self.cfg.vf_coef);
-                acc = acc + stats;
-                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                let n = base + usize::from(k < extra);
+                let rows = self.epoch.rows(start, n, o, a);
+                start += n;
+                let (clip, vf) = (self.cfg.clip_coef, self.cfg.vf_coef);
+                let stats = fused::loss_and_grad(&self.layout, &params, rows, clip, vf, &mut grad, &mut self.ws, parallel);
+                for (s, x) in acc.iter_mut().zip(stats) {
+                    *s += x;
+                }
+                let g = Tensor::<1>::from_data(TensorData::new(grad.clone(), [len]), &self.plain); // [P]
+                let mut grads = GradientsParams::new();
+                grads.register(model.params.id, g);
                 model = self.optim.step(lr, model, grads);
+                read_params(&model, &mut params);
             }
             debug_assert_eq!(start, b);
             // A non-finite minibatch loss makes its term's running sum non-finite for good
-            // (NaN absorbs, and ±inf can only turn into NaN), so one read-back per epoch
-            // checks every step so far without a device sync per step.
-            if !sums_finite(&acc) {
+            // (NaN absorbs, and ±inf can only turn into NaN), so one check per epoch
+            // covers every step so far.
+            if !(acc[0].is_finite() && acc[1].is_finite()) {
                 break;
             }
         }
 
-        let sums = acc.into_data().try_into_vec::<f32>().expect("stats should be f32");
         let steps = (self.cfg.epochs * m).max(1) as f32;
-        let skipped = !(sums[0].is_finite() && sums[1].is_finite());
+        let skipped = !(acc[0].is_finite() && acc[1].is_finite());
         if skipped {
             self.optim = optim_before;
         } else {
             self.model = model;
         }
         UpdateStats {
-            policy_loss: sums[0] / steps,
-            value_loss: sums[1] / steps,
-            approx_kl: sums[2] / steps,
-            clipfrac: sums[3] / steps,
+            policy_loss: acc[0] / steps,
+            value_loss: acc[1] / steps,
+            approx_kl: acc[2] / steps,
+            clipfrac: acc[3] / steps,
             skipped,
         }
     }
 
     /// The policy in [`common::policy`]'s flat layout (`w1,b1,w2,b2,w3,b3,log_std`).
     pub fn policy_flat(&self) -> Vec<f32> {
-        let mut out = Vec::with_capacity(self.shape.flat_len());
-        let p = &self.model.policy;
-        linear_to_host(&p.l1, &mut out);
-        linear_to_host(&p.l2, &mut out);
-        linear_to_host(&p.l3, &mut out);
-        param_to_host(&p.log_std, &mut out);
-        debug_assert_eq!(out.len(), self.shape.flat_len());
-        out
+        let mut p = self.host_params();
+        p.truncate(self.layout.policy_len());
+        p
+    }
+
+    /// Replaces `range` of the flat parameters, keeping the parameter id (so the Adam state).
+    fn load_block(&mut self, from: usize, w: &[f32]) {
+        let mut p = self.host_params();
+        p[from..from + w.len()].copy_from_slice(w);
+        let params = self.model.params.clone();
+        self.model = ActorCritic { params: set_param(params, &p, [self.layout.len], &self.device) };
     }
 
     /// Loads the policy from [`common::policy`]'s flat layout (inverse of [`Self::policy_flat`]).
     /// Parameter ids, and so the Adam state, are kept.
     pub fn load_policy_flat(&mut self, w: &[f32]) -> Result<(), LoadWeightsError> {
-        let l = self.shape.layout();
-        if w.len() != l.len {
-            return Err(LoadWeightsError::WrongLength { expected: l.len, got: w.len() });
+        let expected = self.layout.policy_len();
+        if w.len() != expected {
+            return Err(LoadWeightsError::WrongLength { expected, got: w.len() });
         }
-        let dev = &self.device;
-        let model = self.model.clone();
-        let p = model.policy;
-        let policy = PolicyNet {
-            l1: set_linear(p.l1, &w[l.w1..l.b1], &w[l.b1..l.w2], dev),
-            l2: set_linear(p.l2, &w[l.w2..l.b2], &w[l.b2..l.w3], dev),
-            l3: set_linear(p.l3, &w[l.w3..l.b3], &w[l.b3..l.log_std], dev),
-            log_std: set_param(p.log_std, &w[l.log_std..l.len], [self.shape.act_dim], dev),
-        };
-        self.model = ActorCritic { policy, value: model.value };
+        self.load_block(0, w);
         Ok(())
     }
 
     /// The value net flattened as `w1,b1,w2,b2,w3,b3` (same conventions as the policy layout,
     /// output size 1), for checkpoints.
     pub fn value_flat(&self) -> Vec<f32> {
-        let mut out = Vec::with_capacity(value_layout(self.cfg.obs_dim)[6]);
-        let v = &self.model.value;
-        linear_to_host(&v.l1, &mut out);
-        linear_to_host(&v.l2, &mut out);
-        linear_to_host(&v.l3, &mut out);
-        out
+        self.host_params().split_off(self.layout.policy_len())
     }
 
     /// Inverse of [`Self::value_flat`]. Parameter ids, and so the Adam state, are kept.
     pub fn load_value_flat(&mut self, w: &[f32]) -> Result<(), LoadWeightsError> {
-        let [w1, b1, w2, b2, w3, b3, len] = value_layout(self.cfg.obs_dim);
-        if w.len() != len {
-            return Err(LoadWeightsError::WrongLength { expected: len, got: w.len() });
+        let expected = self.layout.len - self.layout.policy_len();
+        if w.len() != expected {
+            return Err(LoadWeightsError::WrongLength { expected, got: w.len() });
         }
-        let dev = &self.device;
-        let model = self.model.clone();
-        let v = model.value;
-        let value = ValueNet {
-            l1: set_linear(v.l1, &w[w1..b1], &w[b1..w2], dev),
-            l2: set_linear(v.l2, &w[w2..b2], &w[b2..w3], dev),
-            l3: set_linear(v.l3, &w[w3..b3], &w[b3..len], dev),
-        };
-        self.model = ActorCritic { policy: model.policy, value };
+        self.load_block(self.layout.policy_len(), w);
         Ok(())
     }
 }
@@ -735,12 +727,12 @@ mod tests {
         let d = &ppo.plain;
         let mb = Minibatch {
             obs: Tensor::from_data(TensorData::new(obs.clone(), [n, o]), d),
-            act: Tensor::from_data(TensorData::new(act, [n, a]), d),
-            old_logp: Tensor::from_data(TensorData::new(old, [n]), d),
-            adv: Tensor::from_data(TensorData::new(adv, [n]), d),
-            ret: Tensor::from_data(TensorData::new(ret, [n]), d),
+            act: Tensor::from_data(TensorData::new(act.clone(), [n, a]), d),
+            old_logp: Tensor::from_data(TensorData::new(old.clone(), [n]), d),
+            adv: Tensor::from_data(TensorData::new(adv.clone(), [n]), d),
+            ret: Tensor::from_data(TensorData::new(ret.clone(), [n]), d),
         };
-        let (loss, stats) = ppo.model.loss(mb, 0.2, 1.0);
+        let (loss, stats) = ppo.model.loss(&ppo.layout, mb, 0.2, 1.0);
         let loss = loss.into_data().try_into_vec::<f32>().expect("f32")[0];
         let s = stats.into_data().try_into_vec::<f32>().expect("f32");
         let close = |x: f32, y: f32| (x - y).abs() < 1e-5 * (1.0 + y.abs());
@@ -749,6 +741,61 @@ mod tests {
         assert!(close(s[2], r.approx_kl), "kl {} vs {}", s[2], r.approx_kl);
         assert!(close(s[3], r.clipfrac), "clipfrac {} vs {}", s[3], r.clipfrac);
         assert!(close(loss, r.policy_loss + r.value_loss), "loss {loss}");
+
+        // The fused step (what `update` runs) gives the same terms.
+        let rows = fused::MinibatchRows { obs: &obs, act: &act, old_logp: &old, adv: &adv, ret: &ret };
+        let mut grad = vec![0f32; ppo.layout.len];
+        let f = fused::loss_and_grad(&ppo.layout, &ppo.host_params(), rows, 0.2, 1.0, &mut grad, &mut fused::Workspace::default(), false);
+        assert!(close(f[0], r.policy_loss), "fused pg {} vs {}", f[0], r.policy_loss);
+        assert!(close(f[1], r.value_loss), "fused v {} vs {}", f[1], r.value_loss);
+        assert!(close(f[2], r.approx_kl), "fused kl {} vs {}", f[2], r.approx_kl);
+        assert!(close(f[3], r.clipfrac), "fused clipfrac {} vs {}", f[3], r.clipfrac);
+    }
+
+    /// The fused gradient equals burn autodiff's gradient of the reference graph, for every
+    /// parameter of both nets, serial and two-threaded, with some ratios clipped.
+    #[test]
+    fn fused_gradient_matches_burn_autodiff() {
+        let (o, a, n) = (7, 3, 37);
+        let mut ppo = Ppo::new(cfg(o, a, 1, 6));
+        let p: Vec<f32> = noise(ppo.layout.len, 31).iter().map(|x| x * 0.4).collect();
+        let pl = ppo.layout.policy_len();
+        ppo.load_policy_flat(&p[..pl]).expect("length matches");
+        ppo.load_value_flat(&p[pl..]).expect("length matches");
+        let obs = noise(n * o, 32);
+        let act = noise(n * a, 33);
+        let old: Vec<f32> = noise(n, 34).iter().map(|x| x * 0.5 - 3.5).collect();
+        let adv = normalize_advantages(&noise(n, 35));
+        let ret = noise(n, 36);
+        let (clip, vf) = (0.2, 0.7);
+
+        let d = &ppo.plain;
+        let mb = Minibatch {
+            obs: Tensor::from_data(TensorData::new(obs.clone(), [n, o]), d),
+            act: Tensor::from_data(TensorData::new(act.clone(), [n, a]), d),
+            old_logp: Tensor::from_data(TensorData::new(old.clone(), [n]), d),
+            adv: Tensor::from_data(TensorData::new(adv.clone(), [n]), d),
+            ret: Tensor::from_data(TensorData::new(ret.clone(), [n]), d),
+        };
+        let (loss, stats) = ppo.model.loss(&ppo.layout, mb, clip, vf);
+        let s = stats.into_data().try_into_vec::<f32>().expect("f32");
+        assert!(s[3] > 0.05 && s[3] < 0.95, "test should exercise both branches: {s:?}");
+        let mut grads = loss.backward();
+        let reference = ppo.model.params.val().grad_remove(&mut grads).expect("params have a gradient");
+        let reference = reference.into_data().try_into_vec::<f32>().expect("f32");
+
+        let rows = fused::MinibatchRows { obs: &obs, act: &act, old_logp: &old, adv: &adv, ret: &ret };
+        for parallel in [false, true] {
+            let mut grad = vec![f32::NAN; ppo.layout.len];
+            let f = fused::loss_and_grad(&ppo.layout, &ppo.host_params(), rows, clip, vf, &mut grad, &mut fused::Workspace::default(), parallel);
+            for k in 0..4 {
+                assert!((f[k] - s[k]).abs() < 1e-5 * (1.0 + s[k].abs()), "stat {k}: {} vs {}", f[k], s[k]);
+            }
+            let scale = reference.iter().fold(0f32, |m, g| m.max(g.abs()));
+            for (i, (g, r)) in grad.iter().zip(&reference).enumerate() {
+                assert!((g - r).abs() <= 1e-4 * scale, "param {i}: fused {g} vs autodiff {r} (max |g| {scale})");
+            }
+        }
     }
 
     #[test]
@@ -846,8 +893,9 @@ mod tests {
         assert!(ppo.value_flat() == twin.value_flat(), "optimiser state was not restored");
     }
 
+    /// Sample-epochs/s at batch size `b` and minibatch size `m` (`b / m` minibatches).
     fn throughput(b: usize, m: usize) -> f64 {
-        let mut ppo = Ppo::new(cfg(11, 2, m, 1));
+        let mut ppo = Ppo::new(cfg(11, 2, b / m, 1));
         let batch = on_policy_batch(&ppo, b, 70);
         ppo.update(&batch); // warm-up
         let reps = 3;

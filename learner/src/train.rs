@@ -20,6 +20,8 @@ use crate::checkpoint::{self, Checkpoint};
 use crate::gae::{End, gae};
 use crate::metrics::{AuditRow, MetricsRow, RunFiles};
 use crate::ppo::{Batch, Ppo, PpoConfig};
+use crate::resume::{self, LearnerState};
+use common::weights_log::{self, WeightsLogWriter};
 
 /// What to run and where.
 #[derive(Debug, Clone)]
@@ -38,6 +40,10 @@ pub struct TrainOptions {
     pub actor_timeout: Duration,
     /// Most actor restarts in one run before giving up.
     pub max_restarts: u64,
+    /// Write a checkpoint every this many updates (and always at the end); 0: only at the end.
+    pub checkpoint_every: u64,
+    /// Continue from this checkpoint of the run folder (`runs_dir/run_id`).
+    pub resume: Option<LearnerState>,
 }
 
 /// Why training stopped with an error.
@@ -74,6 +80,9 @@ pub enum TrainError {
         /// Its log file.
         log: String,
     },
+    /// A checkpoint could not be written or restored.
+    #[error("checkpoint: {0}")]
+    Resume(String),
     /// Shares did not arrive in time.
     #[error("update {update}: waited {waited:?} for shares from actors {missing:?}")]
     Timeout {
@@ -128,7 +137,7 @@ struct Slot {
 }
 
 impl Actors {
-    fn spawn(bin: &Path, run_dir: &Path, run_id: &str, n: usize, max_restarts: u64) -> Result<Actors, TrainError> {
+    fn spawn(bin: &Path, run_dir: &Path, run_id: &str, n: usize, max_restarts: u64, replay_until: u64) -> Result<Actors, TrainError> {
         let mut a = Actors {
             bin: bin.to_owned(),
             run_dir: run_dir.to_owned(),
@@ -140,12 +149,13 @@ impl Actors {
         for i in 0..n {
             let log = run_dir.join(format!("actor-{i}.log"));
             a.slots.push(Slot { child: None, log, failures: 0, restart_at: None });
-            a.start(i)?;
+            a.start(i, replay_until)?;
         }
         Ok(a)
     }
 
-    fn start(&mut self, i: usize) -> Result<(), TrainError> {
+    /// Starts actor `i`; `replay_until` > 0 makes it replay the weights log first (resume).
+    fn start(&mut self, i: usize, replay_until: u64) -> Result<(), TrainError> {
         let slot = &mut self.slots[i];
         let log = std::fs::OpenOptions::new()
             .create(true)
@@ -161,6 +171,9 @@ impl Actors {
             .arg(&self.run_id)
             .arg("--actor-id")
             .arg(i.to_string())
+            .arg("--replay-until")
+            .arg(replay_until.to_string())
+            .arg("--exit-with-parent")
             .stdin(Stdio::null())
             .stdout(log)
             .stderr(err)
@@ -194,7 +207,8 @@ impl Actors {
             }
             if slot.child.is_none() && slot.restart_at.is_some_and(|t| Instant::now() >= t) {
                 self.restarts += 1;
-                self.start(i)?;
+                // A restarted actor starts fresh: a new incarnation, no replay.
+                self.start(i, 0)?;
             }
         }
         Ok(())
@@ -307,7 +321,7 @@ impl Ports {
 }
 
 /// Counters of what the learner refused.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Rejections {
     /// Samples whose header did not match the run (hash, sizes, id, wire version).
     pub malformed: u64,
@@ -346,7 +360,10 @@ type RolloutSample = iceoryx2::sample::Sample<Ipc, [Transition], RolloutHeader>;
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let r = &opts.resolved;
     let cfg = &r.config;
-    let files = RunFiles::create(&opts.runs_dir, &opts.run_id, r)?;
+    let files = match &opts.resume {
+        None => RunFiles::create(&opts.runs_dir, &opts.run_id, r)?,
+        Some(st) => RunFiles::reopen(&opts.runs_dir, &opts.run_id, st.update)?,
+    };
     let run_dir = files.dir().to_owned();
     let shape = PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
     let mut ppo = Ppo::new(PpoConfig {
@@ -361,7 +378,14 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     });
     let ports = Ports::open(&opts.run_id, r, shape.flat_len())?;
     let mut actors = match &opts.actor_bin {
-        Some(bin) => Some(Actors::spawn(bin, &run_dir, &opts.run_id, cfg.actors, opts.max_restarts)?),
+        Some(bin) => Some(Actors::spawn(
+            bin,
+            &run_dir,
+            &opts.run_id,
+            cfg.actors,
+            opts.max_restarts,
+            opts.resume.as_ref().map_or(0, |s| s.update),
+        )?),
         None => None,
     };
     tracing::info!(run = %run_dir.display(), "learner ready; {} actors", cfg.actors);
@@ -369,16 +393,32 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let b = r.hp.batch_size;
     let (gamma, lambda) = (r.hp.gamma as f32, r.hp.gae_lambda as f32);
     let mut version = 1u64;
-    ports.publish(version, &ppo.policy_flat(), 0)?;
-    let start = Instant::now();
-    let mut rejections = Rejections::default();
-    let mut next_index = vec![0u64; cfg.actors];
+    let log_path = run_dir.join("weights.log");
+    if let Some(st) = &opts.resume {
+        ppo.restore(&st.ppo).map_err(|e| TrainError::Resume(e.to_string()))?;
+        version = st.version;
+        // The interrupted run may have logged versions past its checkpoint.
+        weights_log::truncate_after(&log_path, st.update)
+            .map_err(|source| TrainError::Io { what: "truncate", path: log_path.clone(), source })?;
+    }
+    let mut wlog = WeightsLogWriter::open(&log_path)
+        .map_err(|source| TrainError::Io { what: "open", path: log_path.clone(), source })?;
+    let mut publish = |ports: &Ports, version: u64, w: &[f32]| -> Result<(), TrainError> {
+        wlog.append(version, w).map_err(|source| TrainError::Io { what: "append", path: log_path.clone(), source })?;
+        ports.publish(version, w, 0)
+    };
+    publish(&ports, version, &ppo.policy_flat())?;
+    let resumed = opts.resume.clone();
+    let start = Instant::now() - Duration::from_secs_f64(resumed.as_ref().map_or(0.0, |s| s.wall_s));
+    let mut rejections = resumed.as_ref().map_or_else(Rejections::default, |s| s.rejections);
+    let mut next_index = resumed.as_ref().map_or_else(|| vec![0u64; cfg.actors], |s| s.next_index.clone());
+    // Actor processes of an interrupted run are gone; every actor is new to this learner.
     let mut incarnation: Vec<Option<u64>> = vec![None; cfg.actors];
     let mut nonfinite_by_incarnation: std::collections::HashMap<u64, u64> = Default::default();
     let mut nonfinite: Vec<u64>;
-    let mut physics_steps = 0u64;
-    let mut agent_steps = 0u64;
-    let mut recent_returns: Vec<f64> = Vec::new();
+    let mut physics_steps = resumed.as_ref().map_or(0, |s| s.physics_steps);
+    let mut agent_steps = resumed.as_ref().map_or(0, |s| s.agent_steps);
+    let mut recent_returns: Vec<f64> = resumed.as_ref().map_or_else(Vec::new, |s| s.recent_returns.clone());
     let mut interrupted = false;
     let mut progress = Progress::new(opts.progress, r.total_updates);
     let mut batch = Batch {
@@ -388,7 +428,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         advantages: Vec::with_capacity(b),
         returns: Vec::with_capacity(b),
     };
-    let mut update = 0u64;
+    let mut update = resumed.as_ref().map_or(0, |s| s.update);
+    let shape_for_ckpt = shape;
+    let save = |s: LearnerState| -> Result<(), TrainError> {
+        let tensors = resume::policy_tensors(shape_for_ckpt, &s.ppo.policy);
+        resume::save(&run_dir, &s, &tensors, 2).map(|_| ()).map_err(|e| TrainError::Resume(e.to_string()))
+    };
     while update < r.total_updates {
         update += 1;
         let t_collect = Instant::now();
@@ -413,13 +458,23 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                     rejections.duplicate += 1;
                     continue;
                 }
-                if incarnation[a] != Some(h.incarnation) {
-                    // A new actor process under this id: its transitions count from 0.
-                    if incarnation[a].is_some() {
+                let first = sample.payload().first().map(|t| t.index);
+                match incarnation[a] {
+                    Some(known) if known == h.incarnation => {}
+                    Some(_) => {
+                        // A restarted actor process under this id: its transitions count from 0.
                         tracing::info!("actor {a} rejoined (new incarnation {:016x})", h.incarnation);
+                        incarnation[a] = Some(h.incarnation);
+                        next_index[a] = 0;
                     }
-                    incarnation[a] = Some(h.incarnation);
-                    next_index[a] = 0;
+                    None => {
+                        // First share this learner process sees from actor `a`: it continues the
+                        // count (a resumed actor replayed its shares) or starts one (a fresh actor).
+                        incarnation[a] = Some(h.incarnation);
+                        if first == Some(0) {
+                            next_index[a] = 0;
+                        }
+                    }
                 }
                 if sample.payload().first().map(|t| t.index) != Some(next_index[a]) {
                     rejections.out_of_order += 1;
@@ -554,7 +609,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         // next batch is collected fresh and no actor waits forever.
         version += 1;
         if !last {
-            ports.publish(version, &ppo.policy_flat(), 0)?;
+            publish(&ports, version, &ppo.policy_flat())?;
         }
         let episodic_return = if episodes > 0 { return_sum / f64::from(episodes) } else { f64::NAN };
         if episodes > 0 {
@@ -584,6 +639,20 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             nonfinite_resets: nonfinite.iter().sum(),
         };
         files.metrics(&row)?;
+        if opts.checkpoint_every > 0 && update % opts.checkpoint_every == 0 && !last {
+            save(LearnerState {
+                update,
+                version,
+                physics_steps,
+                agent_steps,
+                next_index: next_index.clone(),
+                incarnation: incarnation.clone(),
+                recent_returns: recent_returns.clone(),
+                rejections,
+                wall_s,
+                ppo: ppo.state(),
+            })?;
+        }
         progress.show(&row, cfg.total_physics_steps);
         if ports.interrupted() {
             interrupted = true;
@@ -591,6 +660,18 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
     }
     progress.finish();
+    save(LearnerState {
+        update,
+        version,
+        physics_steps,
+        agent_steps,
+        next_index: next_index.clone(),
+        incarnation: incarnation.clone(),
+        recent_returns: recent_returns.clone(),
+        rejections,
+        wall_s: start.elapsed().as_secs_f64(),
+        ppo: ppo.state(),
+    })?;
     // Tell actors to stop; they exit when they read it.
     ports.publish(version + 1, &ppo.policy_flat(), WEIGHTS_FLAG_STOP)?;
     checkpoint::write_atomic(

@@ -341,3 +341,69 @@ fn a_slow_learner_loses_nothing() {
         assert!(log.contains("sent 3 shares, 3000 transitions, 0 undelivered"), "actor {a}: {log}");
     }
 }
+
+#[test]
+fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
+    let budget = ["--total-physics-steps", "160000", "--seed", "5", "--checkpoint-every", "2"];
+    // The uninterrupted reference: 10 updates.
+    let whole = Scratch::new("resume-ref");
+    let out = run_bounded(learner_run(&whole, &budget), LIMIT);
+    assert!(out.status.success(), "reference run failed: {}", String::from_utf8_lossy(&out.stderr));
+
+    // The same run, its learner SIGKILLed after update 7 (actors then exit on their own).
+    let s = Scratch::new("resume");
+    let mut c = learner_run(&s, &budget);
+    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    let mut g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
+    let metrics = s.run_dir().join("metrics.csv");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count().saturating_sub(1)) < 7 {
+        assert!(start.elapsed() < LIMIT && g.0.try_wait().expect("waitable").is_none(), "run ended early");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let kids = children(g.0.id());
+    let _ = g.0.kill();
+    let _ = g.0.wait();
+    // The orphaned actors notice that their learner died and exit by themselves.
+    for pid in kids {
+        let gone = || !std::path::Path::new(&format!("/proc/{pid}")).exists()
+            || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|st| st.contains(") Z "));
+        while !gone() {
+            assert!(start.elapsed() < LIMIT, "actor {pid} outlived its learner");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    // Damage the newest checkpoint: it must be refused and the previous one used.
+    let ckpts = s.run_dir().join("checkpoints");
+    let mut states: Vec<_> = std::fs::read_dir(&ckpts)
+        .expect("checkpoints folder")
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    states.sort();
+    assert!(states.len() >= 2, "two checkpoints are kept: {states:?}");
+    let newest = states.last().expect("a checkpoint").clone();
+    let len = std::fs::metadata(&newest).expect("size").len();
+    std::fs::OpenOptions::new().write(true).open(&newest).expect("open").set_len(len / 2).expect("truncate");
+
+    let mut r = std::process::Command::new(crate::LEARNER);
+    r.current_dir(dtppo_tests::repo_root())
+        .args(["run", "--quiet", "--actor-timeout-s", "60", "--actor-bin", crate::ACTOR, "--resume"])
+        .arg(s.run_dir());
+    let out = run_bounded(r, LIMIT);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "resume failed: {err}");
+    assert!(err.contains("damaged") && err.contains(&newest.file_name().expect("name").to_string_lossy().into_owned()), "{err}");
+    assert_eq!(learning_columns(&s), learning_columns(&whole), "the resumed run reproduces the uninterrupted one");
+    let ck = |s: &Scratch| common::policy::PolicyCheckpoint::read(&s.run_dir().join("checkpoint.json")).expect("ckpt");
+    assert_eq!(ck(&s).policy, ck(&whole).policy, "bit-identical final weights");
+    check_run(&s, 2);
+    assert_eq!(leftovers(&s.run_id), Vec::<String>::new(), "the killed run's shared memory is gone");
+    // The policy is also stored as safetensors with the documented tensor names.
+    let st = std::fs::read_dir(&ckpts).expect("ckpts").flatten().find(|e| e.file_name().to_string_lossy().ends_with(".safetensors"));
+    let bytes = std::fs::read(st.expect("a safetensors file").path()).expect("read");
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("header");
+    assert_eq!(header["policy.layer1.weight"]["shape"], serde_json::json!([9, 64]));
+}

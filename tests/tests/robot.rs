@@ -1,1 +1,276 @@
-//! Robot actor against the UR5 emulator.
+//! Robot actor against the UR5 emulator: the real `learner`, `actor robot` and
+//! `ur5-emulator` binaries over real iceoryx2 and real TCP on 127.0.0.1.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use dtppo_tests::{Csv, Guard, Scratch, run_bounded};
+
+use crate::{ACTOR, learner_run};
+
+/// The emulator binary under test.
+const EMULATOR: &str = env!("CARGO_BIN_EXE_ur5-emulator");
+/// Safety limit on every wait (keeps a hung child from hanging the suite; not a timing check).
+const LIMIT: Duration = Duration::from_secs(300);
+/// A tight box around the reset pose (its end-effector is at y = -0.019, z = 0.770), so
+/// that random actions reach its walls within a few episodes.
+const TIGHT_LOW: &str = "-0.2,-10,0.74";
+const TIGHT_HIGH: &str = "0.2,0.02,10";
+
+/// A running emulator and its ports.
+struct Emulator {
+    guard: Guard,
+    ports: [u16; 3],
+}
+
+fn port_of(line: &str, key: &str) -> u16 {
+    let field = line.split_whitespace().find_map(|f| f.strip_prefix(key)).unwrap_or_else(|| panic!("{key} in {line:?}"));
+    field.rsplit(':').next().and_then(|p| p.parse().ok()).unwrap_or_else(|| panic!("port in {field:?}"))
+}
+
+impl Emulator {
+    /// Starts an emulator on `ports` (0 = any free port) with extra flags.
+    fn start(ports: [u16; 3], extra: &[&str], log: &Path) -> Emulator {
+        let err = std::fs::File::create(log).expect("emulator log should be creatable");
+        let mut child = Command::new(EMULATOR)
+            .args(["--host", "127.0.0.1"])
+            .args(["--rtde-port", &ports[0].to_string(), "--script-port", &ports[1].to_string()])
+            .args(["--dashboard-port", &ports[2].to_string()])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(err)
+            .spawn()
+            .expect("emulator should start");
+        let out = child.stdout.take().expect("piped stdout");
+        let guard = Guard(child);
+        // The first line names the bound ports (EOF if it failed to start).
+        let mut line = String::new();
+        BufReader::new(out).read_line(&mut line).expect("emulator stdout should be readable");
+        assert!(line.starts_with("ur5-emulator "), "emulator did not start: {line:?}; see {}", log.display());
+        let ports = [port_of(&line, "rtde="), port_of(&line, "script="), port_of(&line, "dashboard=")];
+        Emulator { guard, ports }
+    }
+
+    /// The emulator's counters, from its dashboard.
+    fn stats(&self) -> serde_json::Value {
+        let s = TcpStream::connect(("127.0.0.1", self.ports[2])).expect("dashboard should accept");
+        s.set_read_timeout(Some(Duration::from_secs(10))).expect("timeout");
+        let mut w = s.try_clone().expect("clone");
+        let mut r = BufReader::new(s);
+        let mut greeting = String::new();
+        r.read_line(&mut greeting).expect("greeting");
+        w.write_all(b"emulator stats\n").expect("command");
+        let mut line = String::new();
+        r.read_line(&mut line).expect("stats reply");
+        serde_json::from_str(&line).unwrap_or_else(|e| panic!("stats JSON {line:?}: {e}"))
+    }
+
+    fn stat(&self, key: &str) -> f64 {
+        self.stats()[key].as_f64().unwrap_or_else(|| panic!("stat {key}"))
+    }
+}
+
+/// A learner for UR-Reacher-2 that waits for a separately started actor: b = 100 at
+/// δt = 40 ms, 1 s episodes, `updates` updates.
+fn robot_learner(s: &Scratch, updates: usize) -> Command {
+    let steps = (updates * 100 * 4).to_string();
+    let mut c = learner_run(
+        s,
+        &[
+            "--task", "ur-reacher-2", "--actors", "1", "--no-actors", "--batch-size", "100", "--minibatch-size", "50",
+            "--set", "episode_s=1.0", "--total-physics-steps", &steps,
+        ],
+    );
+    c.stdout(Stdio::null());
+    c
+}
+
+/// `actor robot` against `emu`, logging into `log`.
+fn robot_actor(s: &Scratch, emu: &Emulator, extra: &[&str], log: &Path) -> Command {
+    let out = std::fs::File::create(log).expect("actor log should be creatable");
+    let mut c = Command::new(ACTOR);
+    c.current_dir(dtppo_tests::repo_root())
+        .arg("robot")
+        .arg("--run-dir")
+        .arg(s.run_dir())
+        .args(["--run-id", &s.run_id, "--host", "127.0.0.1"])
+        .args(["--rtde-port", &emu.ports[0].to_string(), "--script-port", &emu.ports[1].to_string()])
+        .args(["--dashboard-port", &emu.ports[2].to_string()])
+        .args(["--reset-s", "0.5", "--learner-timeout-s", "120", "--wait-run-s", "120"])
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(out.try_clone().expect("clone log"))
+        .stderr(out);
+    c
+}
+
+fn spawn(mut c: Command) -> Guard {
+    Guard(c.spawn().expect("process should start"))
+}
+
+/// Waits for a guarded child to exit (bounded by [`LIMIT`]).
+fn wait_exit(g: &mut Guard, what: &str) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(st) = g.0.try_wait().expect("child should be waitable") {
+            return st;
+        }
+        assert!(start.elapsed() < LIMIT, "{what} did not finish");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn wait_for(what: &str, mut ok: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !ok() {
+        assert!(start.elapsed() < LIMIT, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// The robot actor's episode records.
+fn episodes(run_dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("robot-0.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("episode line should be JSON"))
+        .collect()
+}
+
+fn read(p: &PathBuf) -> String {
+    std::fs::read_to_string(p).unwrap_or_default()
+}
+
+#[test]
+fn robot_actor_joins_a_learner_and_keeps_the_arm_in_its_box() {
+    let s = Scratch::new("robot-join");
+    let emu = Emulator::start(
+        [0; 3],
+        &["--box-low", TIGHT_LOW, "--box-high", TIGHT_HIGH, "--box-margin-m", "0.05"],
+        &s.runs_dir.join("emu.log"),
+    );
+    let mut learner = spawn(robot_learner(&s, 3));
+    let log = s.runs_dir.join("actor.log");
+    let mut actor =
+        spawn(robot_actor(&s, &emu, &["--safety-box-low", TIGHT_LOW, "--safety-box-high", TIGHT_HIGH], &log));
+    let st = wait_exit(&mut learner, "learner");
+    assert!(st.success(), "learner failed; actor log:\n{}", read(&log));
+    let st = wait_exit(&mut actor, "robot actor");
+    assert!(st.success(), "robot actor failed:\n{}", read(&log));
+
+    // The learner took the robot's shares like any actor's.
+    let dir = s.run_dir();
+    let audit = Csv::read(&dir.join("batches.csv"));
+    assert_eq!(audit.rows.len(), 3, "one share per update");
+    assert!(audit.col("len").iter().all(|&l| l == 100.0));
+    let (first, last) = (audit.col("first_index"), audit.col("last_index"));
+    for u in 0..3 {
+        assert_eq!(first[u], (u * 100) as f64, "shares continue without gaps");
+        assert_eq!(last[u], (u * 100 + 99) as f64);
+    }
+    assert!(Csv::read(&dir.join("metrics.csv")).col("rejected_samples").iter().all(|&r| r == 0.0));
+
+    // Whole episodes of 25 agent steps, paced at δt = 40 ms, with the safety layer at work.
+    let eps = episodes(&dir);
+    assert!(eps.len() >= 12, "{} episodes", eps.len());
+    for e in &eps {
+        assert_eq!(e["end"], "time-limit", "{e}");
+        assert_eq!(e["steps"], 25, "{e}");
+        let p50 = e["cycle"]["p50_ms"].as_f64().expect("p50");
+        assert!((30.0..50.0).contains(&p50), "agent cycle p50 {p50} ms should be δt = 40 ms");
+        assert!(e["obs_age"]["max_ms"].as_f64().is_some());
+    }
+    let corrections: f64 = eps.iter().map(|e| e["corrections"].as_f64().expect("corrections")).sum();
+    assert!(corrections > 0.0, "the tight box should have needed the safety correction");
+    // The emulator's own record: never outside the box by more than latency's worth, and
+    // no protective stop.
+    assert_eq!(emu.stat("protective_stops"), 0.0);
+    let excursion = emu.stat("max_box_excursion_m");
+    assert!(excursion < 0.02, "the arm left the safety box by {excursion} m");
+}
+
+#[test]
+fn killing_the_robot_actor_stops_the_arm_by_the_watchdog() {
+    let s = Scratch::new("robot-kill");
+    // An e-Series rate here (the other tests run the CB3's 125 Hz).
+    let emu = Emulator::start([0; 3], &["--rate-hz", "500"], &s.runs_dir.join("emu.log"));
+    let _learner = spawn(robot_learner(&s, 1000));
+    let log = s.runs_dir.join("actor.log");
+    let mut actor = spawn(robot_actor(&s, &emu, &["--rtde-frequency-hz", "500"], &log));
+    // Kill it while the arm follows speedj fast.
+    wait_for("the arm to move under speedj", || emu.stat("speed_ticks") > 50.0 && emu.stat("speed") > 0.1);
+    actor.0.kill().expect("SIGKILL");
+    let _ = actor.0.wait();
+    wait_for("the arm to come to rest", || emu.stat("watchdog_stops") >= 1.0 && emu.stat("still_s") > 0.2);
+    assert_eq!(emu.stat("speed"), 0.0);
+    // Heartbeat stale for the 0.2 s watchdog, then braking from ≤ 1 rad/s at 2 rad/s²
+    // (0.5 s), in the emulator's controller time.
+    let t = emu.stat("watchdog_stop_s");
+    assert!(t > 0.2 && t <= 0.2 + 0.5 + 0.05, "arm at rest {t} s after the last command");
+    assert_eq!(emu.stat("protective_stops"), 0.0);
+}
+
+#[test]
+fn restarting_the_emulator_mid_run_is_survived() {
+    let s = Scratch::new("robot-restart");
+    let emu_log = s.runs_dir.join("emu.log");
+    let emu = Emulator::start([0; 3], &[], &emu_log);
+    let ports = emu.ports;
+    let mut learner = spawn(robot_learner(&s, 4));
+    let log = s.runs_dir.join("actor.log");
+    let mut actor = spawn(robot_actor(&s, &emu, &["--reconnect-s", "30"], &log));
+    wait_for("two episodes", || episodes(&s.run_dir()).len() >= 2);
+    drop(emu); // SIGKILL: every socket of the controller goes away at once
+    std::thread::sleep(Duration::from_millis(300));
+    let emu = Emulator::start(ports, &[], &s.runs_dir.join("emu2.log"));
+    let st = wait_exit(&mut learner, "learner");
+    assert!(st.success(), "learner failed; actor log:\n{}", read(&log));
+    let st = wait_exit(&mut actor, "robot actor");
+    assert!(st.success(), "robot actor failed:\n{}", read(&log));
+    let text = read(&log);
+    assert!(text.contains("connection lost") && text.contains("reconnected"), "{text}");
+    assert!(emu.stat("programs_started") >= 1.0, "the program was uploaded again");
+    assert_eq!(Csv::read(&s.run_dir().join("batches.csv")).rows.len(), 4);
+}
+
+#[test]
+fn too_many_protective_stops_end_the_run_with_a_message() {
+    let s = Scratch::new("robot-pstop");
+    // The controller's box is tighter than the actor's, so the controller stops the arm.
+    let emu = Emulator::start(
+        [0; 3],
+        &["--box-low", TIGHT_LOW, "--box-high", TIGHT_HIGH, "--box-margin-m", "0", "--unlock-delay-s", "0.2"],
+        &s.runs_dir.join("emu.log"),
+    );
+    let _learner = spawn(robot_learner(&s, 1000));
+    let log = s.runs_dir.join("actor.log");
+    let mut actor = spawn(robot_actor(&s, &emu, &["--max-pstops", "1", "--pstop-unlock-wait-s", "0.3"], &log));
+    let st = wait_exit(&mut actor, "robot actor");
+    let text = read(&log);
+    assert!(!st.success(), "the run should end: {text}");
+    assert!(text.contains("2 protective stops within 600 s (limit 1)"), "{text}");
+    assert!(text.contains("protective stop unlocked"), "the first stop was unlocked: {text}");
+    assert!(emu.stat("protective_stops") >= 2.0);
+}
+
+#[test]
+fn a_robot_actor_is_refused_by_a_learner_of_another_task() {
+    let s = Scratch::new("robot-mismatch");
+    let mut c = learner_run(&s, &["--task", "reacher", "--actors", "1", "--no-actors"]);
+    c.stdout(Stdio::null()).stderr(Stdio::null());
+    let _learner = spawn(c);
+    let mut a = Command::new(ACTOR);
+    a.current_dir(dtppo_tests::repo_root())
+        .arg("robot")
+        .arg("--run-dir")
+        .arg(s.run_dir())
+        .args(["--host", "127.0.0.1", "--rtde-port", "1", "--wait-run-s", "120"]);
+    let out = run_bounded(a, LIMIT);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("trains task `reacher` (obs 9, act 2") && err.contains("`ur-reacher-2` (obs 8, act 2"), "{err}");
+}

@@ -2,6 +2,7 @@
 //! rapier scenes. Action repeat and time limits live in the actor's rollout code, not here; rapier's
 //! glam types stay inside this module.
 
+pub mod double_pendulum;
 pub mod reacher;
 
 /// Outcome of one physics step.
@@ -33,4 +34,28 @@ pub trait Env: Send {
     fn step(&mut self) -> PhysicsStep;
     /// Writes the current observation into out[..obs_dim()].
     fn observe(&self, out: &mut [f32]);
+}
+
+#[cfg(test)]
+mod tests {
+    use common::config::{Task, actor_seed};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use crate::rollout::Repeated;
+    use crate::task::make;
+
+    #[test]
+    fn two_actors_of_a_run_start_from_different_observations() {
+        // As `run::run` seeds each actor's environment: from `actor_seed(run seed, actor id)`.
+        for (task, dt) in [(Task::Reacher, 0.002), (Task::DoublePendulum, 0.004)] {
+            let first = |actor: usize| {
+                let env = make(task, dt).expect("simulated task");
+                let stepper = Repeated::new(env, 8, 1200, ChaCha8Rng::seed_from_u64(actor_seed(1, actor)));
+                stepper.obs().to_vec()
+            };
+            assert_eq!(first(0), first(0), "{task:?}: an actor's seed is reproducible");
+            assert_ne!(first(0), first(1), "{task:?}: actors 0 and 1 start alike");
+        }
+    }
 }

@@ -385,6 +385,12 @@ impl Reacher {
         self.scene.fingertip()
     }
 
+    /// Elbow (joint 1) position in the arm's plane, m.
+    pub fn elbow(&self) -> [f32; 2] {
+        let q0 = self.joint_angles()[0];
+        [LINK_LENGTH * q0.cos(), LINK_LENGTH * q0.sin()]
+    }
+
     /// Target point, m.
     pub fn target(&self) -> [f32; 2] {
         self.target

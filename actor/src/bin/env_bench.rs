@@ -1,0 +1,146 @@
+//! Environment throughput benchmark (`make bench`): physics steps per second on one core for
+//! each simulated task, with random actions and with a policy (random weights) in the loop.
+//!
+//! Usage: `env_bench [--quick] [--seconds S] [--out DIR]`. Prints the results as JSON on
+//! stdout (what `dtppo-bench` reads) and a markdown table on stderr, and writes
+//! `DIR/env_bench.json` and `DIR/env_bench.md` (default `target/bench`). Each figure is the
+//! median of five runs of S/5 seconds each (default S = 10, 2 with `--quick`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use actor::rollout::Repeated;
+use actor::task::{EnvError, make};
+use common::config::Task;
+use common::policy::{FlatPolicy, PolicyShape};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Each task at its paper settings: (task, physics step s, action repeat at δt0, episode steps).
+const CASES: [(Task, f32, usize, usize); 2] = [(Task::Reacher, 0.002, 8, 1200), (Task::DoublePendulum, 0.004, 4, 4000)];
+/// Runs per figure (the median is reported).
+const RUNS: usize = 5;
+
+/// One measured figure.
+struct Figure {
+    task: &'static str,
+    mode: &'static str,
+    steps_per_s: f64,
+    runs: Vec<f64>,
+}
+
+fn main() -> ExitCode {
+    let mut seconds = 10.0f64;
+    let mut out = PathBuf::from("target/bench");
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        if a == "--quick" {
+            seconds = 2.0;
+            continue;
+        }
+        match (a.as_str(), args.next()) {
+            ("--seconds", Some(v)) => match v.parse() {
+                Ok(s) => seconds = s,
+                Err(_) => return usage(&format!("--seconds takes a number, got {v}")),
+            },
+            ("--out", Some(v)) => out = PathBuf::from(v),
+            _ => return usage(&format!("unknown argument {a}")),
+        }
+    }
+    let mut figures = Vec::new();
+    for (task, dt, k, limit) in CASES {
+        for with_policy in [false, true] {
+            let runs: Result<Vec<f64>, EnvError> =
+                (0..RUNS).map(|i| measure(task, dt, k, limit, with_policy, seconds / RUNS as f64, i as u64)).collect();
+            let mut runs = match runs {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let raw = runs.clone();
+            runs.sort_by(f64::total_cmp);
+            figures.push(Figure {
+                task: task.name(),
+                mode: if with_policy { "policy" } else { "random" },
+                steps_per_s: runs[RUNS / 2],
+                runs: raw,
+            });
+        }
+    }
+    let mut md = String::from("| task | actions | physics steps/s (median, 1 core) |\n|---|---|---:|\n");
+    for f in &figures {
+        md.push_str(&format!("| {} | {} | {:.0} |\n", f.task, f.mode, f.steps_per_s));
+    }
+    let json = serde_json::json!({
+        "benchmark": "env_bench",
+        "unit": "physics steps per second, one thread",
+        "seconds": seconds,
+        "results": figures.iter().map(|f| serde_json::json!({
+            "task": f.task, "actions": f.mode, "steps_per_s": f.steps_per_s, "runs": f.runs,
+        })).collect::<Vec<_>>(),
+    });
+    eprint!("{md}");
+    println!("{json}");
+    if let Err(e) = std::fs::create_dir_all(&out)
+        .and_then(|()| std::fs::write(out.join("env_bench.json"), format!("{json:#}\n")))
+        .and_then(|()| std::fs::write(out.join("env_bench.md"), &md))
+    {
+        eprintln!("error: cannot write results to {}: {e}", out.display());
+        return ExitCode::from(2);
+    }
+    eprintln!("wrote {}", out.join("env_bench.json").display());
+    ExitCode::SUCCESS
+}
+
+fn usage(why: &str) -> ExitCode {
+    eprintln!("error: {why}\nusage: env_bench [--quick] [--seconds S] [--out DIR]");
+    ExitCode::from(2)
+}
+
+/// Physics steps per second of `task` over about `seconds`, actions held for `k` physics steps,
+/// from uniform random actions or from a random-weights policy plus Gaussian exploration noise.
+fn measure(
+    task: Task,
+    dt: f32,
+    k: usize,
+    limit: usize,
+    with_policy: bool,
+    seconds: f64,
+    seed: u64,
+) -> Result<f64, EnvError> {
+    let env = make(task, dt)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
+    let shape = PolicyShape { obs_dim, act_dim };
+    let weights: Vec<f32> = (0..shape.flat_len()).map(|_| rng.random_range(-0.2..0.2)).collect();
+    let policy = FlatPolicy::new(shape, weights).expect("random weights should fit the shape");
+    let mut stepper = Repeated::new(env, k, limit, ChaCha8Rng::seed_from_u64(seed));
+    let (mut action, mut mean, mut fin) = ([0f32; 4], [0f32; 4], [0f32; 16]);
+    let mut steps = 0u64;
+    let start = Instant::now();
+    loop {
+        // Check the clock every 64 agent steps only: `Instant::now` is not free.
+        for _ in 0..64 {
+            if with_policy {
+                policy.mean(stepper.obs(), &mut mean);
+                for (a, m) in action[..act_dim].iter_mut().zip(&mean) {
+                    let noise: f32 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut rng);
+                    *a = m + 0.5 * noise;
+                }
+            } else {
+                for a in &mut action[..act_dim] {
+                    *a = rng.random_range(-1.0..=1.0);
+                }
+            }
+            let (s, _) = stepper.step(&action[..act_dim], &mut fin);
+            steps += u64::from(s.physics_steps);
+        }
+        let elapsed = start.elapsed().as_secs_f64();
+        if elapsed >= seconds {
+            return Ok(steps as f64 / elapsed);
+        }
+    }
+}

@@ -1,0 +1,130 @@
+//! `learner_bench`: times `Ppo::update` and `Ppo::values` at the Reacher's δt-aware batch
+//! sizes (b 2000 / m 50 at δt0 = 16 ms, scaled by `common::hparams::scale`) for
+//! δt ∈ {2, 4, 8, 16, 32, 64} ms and prints one JSON array on stdout.
+//!
+//! Each update runs the paper's 10 epochs over a random batch whose behaviour log-probs are
+//! the current policy's (as a fresh rollout gives), so the clipped fraction is realistic.
+//! Timings are wall clock, after one warm-up update per size; it asserts nothing.
+//!
+//! ```text
+//! cargo run --release -p learner --bin learner_bench [-- --quick | --reps N]
+//! ```
+
+use clap::Parser;
+use common::config::Task;
+use common::hparams::{BaseHyperParams, Scheme, scale};
+use common::policy::{FlatPolicy, MAX_ACT, gaussian_log_prob};
+use learner::ppo::{Batch, Ppo, PpoConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
+
+/// Times the learner's PPO update at the Reacher's δt-aware sizes.
+#[derive(Parser, Debug)]
+struct Args {
+    /// Fewer repetitions (3 instead of `--reps`), for a quick look.
+    #[arg(long)]
+    quick: bool,
+    /// Timed updates (and value passes) per cycle time.
+    #[arg(long, default_value_t = 9)]
+    reps: usize,
+    /// Seed of the learner and of the random batch.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// Cycle times benchmarked, ms.
+const CYCLE_TIMES_MS: [f64; 6] = [2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
+/// The Reacher's reference cycle time and its b / m there.
+const REF_CYCLE_TIME_MS: f64 = 16.0;
+const BASE: BaseHyperParams = BaseHyperParams { batch_size: 2000, minibatch_size: 50, gamma: 0.99, gae_lambda: 0.95 };
+
+/// One row of the output.
+#[derive(serde::Serialize)]
+struct Row {
+    cycle_time_ms: f64,
+    batch_size: usize,
+    minibatch_size: usize,
+    num_minibatches: usize,
+    epochs: usize,
+    reps: usize,
+    update_s_median: f64,
+    update_s_min: f64,
+    update_s_max: f64,
+    sample_epochs_per_s: f64,
+    values_s_median: f64,
+}
+
+/// A batch of `b` random rows whose log-probs are `ppo`'s current policy's.
+fn random_batch(ppo: &Ppo, b: usize, seed: u64) -> Batch {
+    let shape = ppo.policy_shape();
+    let (o, a) = (shape.obs_dim, shape.act_dim);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut noise = |n: usize, s: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(-s..s)).collect() };
+    let obs = noise(b * o, 1.0);
+    let actions = noise(b * a, 1.5);
+    let advantages = noise(b, 1.0);
+    let returns = noise(b, 1.0);
+    let fp = FlatPolicy::new(shape, ppo.policy_flat()).expect("the learner's policy should fit its own shape");
+    let mut mean = [0f32; MAX_ACT];
+    let log_probs = (0..b)
+        .map(|i| {
+            fp.mean(&obs[i * o..(i + 1) * o], &mut mean);
+            gaussian_log_prob(&actions[i * a..(i + 1) * a], &mean[..a], fp.log_std())
+        })
+        .collect();
+    Batch { obs, actions, log_probs, advantages, returns }
+}
+
+/// Median, min and max of `xs` (not empty).
+fn summary(xs: &mut [f64]) -> (f64, f64, f64) {
+    xs.sort_by(f64::total_cmp);
+    let n = xs.len();
+    let median = if n % 2 == 1 { xs[n / 2] } else { 0.5 * (xs[n / 2 - 1] + xs[n / 2]) };
+    (median, xs[0], xs[n - 1])
+}
+
+fn main() {
+    let args = Args::parse();
+    let reps = if args.quick { 3 } else { args.reps.max(1) };
+    let task = Task::Reacher;
+    let mut rows = Vec::new();
+    for dt in CYCLE_TIMES_MS {
+        let hp = scale(&BASE, REF_CYCLE_TIME_MS, dt, Scheme::DtAware);
+        let mut ppo = Ppo::new(PpoConfig::paper(task.obs_dim(), task.act_dim(), hp.num_minibatches, args.seed));
+        let batch = random_batch(&ppo, hp.batch_size, args.seed);
+        ppo.update(&batch); // warm-up: workspaces, allocator, caches
+        let mut update_s = Vec::with_capacity(reps);
+        let mut values_s = Vec::with_capacity(reps);
+        for _ in 0..reps {
+            let t = Instant::now();
+            let stats = ppo.update(&batch);
+            update_s.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(stats);
+            let t = Instant::now();
+            let v = ppo.values(&batch.obs);
+            values_s.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(v);
+        }
+        let (median, min, max) = summary(&mut update_s);
+        let (values_median, _, _) = summary(&mut values_s);
+        let epochs = ppo.config().epochs;
+        rows.push(Row {
+            cycle_time_ms: dt,
+            batch_size: hp.batch_size,
+            minibatch_size: hp.minibatch_size,
+            num_minibatches: hp.num_minibatches,
+            epochs,
+            reps,
+            update_s_median: median,
+            update_s_min: min,
+            update_s_max: max,
+            sample_epochs_per_s: (hp.batch_size * epochs) as f64 / median,
+            values_s_median: values_median,
+        });
+    }
+    match serde_json::to_string_pretty(&rows) {
+        Ok(json) => println!("{json}"),
+        Err(e) => eprintln!("learner_bench: could not serialise the results: {e}"),
+    }
+}

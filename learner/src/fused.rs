@@ -1,0 +1,482 @@
+//! The fused PPO step: forward, loss and hand-derived backward of both MLPs over host
+//! buffers, written once into a flat gradient that burn's Adam then applies.
+//!
+//! Why it exists: on burn's `flex` backend every autodiff op costs ~4 µs of bookkeeping
+//! whatever its size, and the two-MLP PPO loss is ~100 ops forward and backward, so a
+//! 50-row minibatch spent most of its time in graph overhead and a 400-row one in
+//! scalar elementwise kernels. Here each layer is one `gemm` call (runtime-dispatched
+//! AVX2 / AVX-512 kernels, the same crate flex uses for its matmul), the elementwise work
+//! is one pass per layer compiled for the CPU's SIMD level (`multiversion`), and nothing
+//! is allocated per step. The maths is exactly `ppo::ActorCritic::loss` differentiated by
+//! hand; the tests in `ppo.rs` check loss and gradient against burn's autodiff.
+//!
+//! Parameters live in one flat vector: the policy in [`common::policy`]'s layout
+//! (`w1,b1,w2,b2,w3,b3,log_std`) followed by the value net (`w1,b1,w2,b2,w3,b3`).
+//! Weights are `[d_in, d_out]` row-major like burn's `Linear`.
+
+use common::policy::HIDDEN;
+use multiversion::multiversion;
+
+/// Hidden width (both layers of both nets are [`HIDDEN`] = [64, 64]).
+const H: usize = HIDDEN[0];
+const _: () = assert!(HIDDEN[0] == HIDDEN[1], "the fused kernels assume equal hidden widths");
+
+/// ln √(2π), the constant of a unit Gaussian's log density (same as `common::policy`).
+const HALF_LN_2PI: f32 = 0.918_938_5;
+
+/// Rows per chunk for inference ([`values`], [`policy_means`]), so the hidden buffers stay
+/// in L2 whatever the batch size.
+const INFER_CHUNK: usize = 1024;
+
+/// Offsets of one MLP `d_in → 64 → 64 → d_out` inside the flat parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct MlpAt {
+    pub d_in: usize,
+    pub d_out: usize,
+    pub w1: usize,
+    pub b1: usize,
+    pub w2: usize,
+    pub b2: usize,
+    pub w3: usize,
+    pub b3: usize,
+    /// One past the last float of `b3`.
+    pub end: usize,
+}
+
+impl MlpAt {
+    const fn new(start: usize, d_in: usize, d_out: usize) -> Self {
+        let w1 = start;
+        let b1 = w1 + d_in * H;
+        let w2 = b1 + H;
+        let b2 = w2 + H * H;
+        let w3 = b2 + H;
+        let b3 = w3 + H * d_out;
+        Self { d_in, d_out, w1, b1, w2, b2, w3, b3, end: b3 + d_out }
+    }
+
+    /// The same MLP with offsets relative to `base` (for a sub-slice starting there).
+    fn rebased(self, base: usize) -> Self {
+        Self::new(self.w1 - base, self.d_in, self.d_out)
+    }
+}
+
+/// Where every block of both nets lives in the flat parameter vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Layout {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// The policy's mean MLP (`obs → act`).
+    pub policy: MlpAt,
+    /// Start of the policy's `log_std [act]`.
+    pub log_std: usize,
+    /// The value MLP (`obs → 1`); starts right after `log_std`.
+    pub value: MlpAt,
+    /// Total number of floats.
+    pub len: usize,
+}
+
+impl Layout {
+    pub(crate) const fn new(obs_dim: usize, act_dim: usize) -> Self {
+        let policy = MlpAt::new(0, obs_dim, act_dim);
+        let log_std = policy.end;
+        let value = MlpAt::new(log_std + act_dim, obs_dim, 1);
+        Self { obs_dim, act_dim, policy, log_std, value, len: value.end }
+    }
+
+    /// Length of the policy's block (`[0, value.w1)`), [`common::policy::FlatLayout::len`].
+    pub(crate) const fn policy_len(&self) -> usize {
+        self.value.w1
+    }
+}
+
+/// One minibatch as contiguous host rows (`n` = `old_logp.len()`); `adv` is normalised.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct MinibatchRows<'a> {
+    pub obs: &'a [f32],      // [n, obs]
+    pub act: &'a [f32],      // [n, act]
+    pub old_logp: &'a [f32], // [n]
+    pub adv: &'a [f32],      // [n]
+    pub ret: &'a [f32],      // [n]
+}
+
+/// Activations and their gradients for one MLP, reused across steps.
+#[derive(Debug, Default, Clone)]
+struct MlpBufs {
+    h1: Vec<f32>,    // [n, 64]
+    h2: Vec<f32>,    // [n, 64]
+    out: Vec<f32>,   // [n, d_out]
+    d_out: Vec<f32>, // [n, d_out]
+    dh: Vec<f32>,    // [n, 64]
+}
+
+impl MlpBufs {
+    fn resize(&mut self, n: usize, d_out: usize) {
+        for (v, len) in [(&mut self.h1, n * H), (&mut self.h2, n * H), (&mut self.dh, n * H)] {
+            v.resize(len, 0.0);
+        }
+        self.out.resize(n * d_out, 0.0);
+        self.d_out.resize(n * d_out, 0.0);
+    }
+}
+
+/// Scratch memory of [`loss_and_grad`]; grows to the largest minibatch and is then reused.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct Workspace {
+    policy: MlpBufs,
+    value: MlpBufs,
+}
+
+/// The minibatch's `[pg_loss, v_loss, approx_kl, clipfrac]` (the stats of the burn loss).
+pub(crate) type StepStats = [f32; 4];
+
+/// Loss `pg_loss + vf_coef · v_loss` of one minibatch and its gradient with respect to every
+/// parameter, written into `grad` (same layout as `params`; fully overwritten).
+///
+/// With `parallel`, the policy and value halves (independent until the final sum) run on
+/// two threads; each half's arithmetic is the same either way, so the result is too.
+pub(crate) fn loss_and_grad(
+    l: &Layout,
+    params: &[f32],
+    mb: MinibatchRows<'_>,
+    clip: f32,
+    vf_coef: f32,
+    grad: &mut [f32],
+    ws: &mut Workspace,
+    parallel: bool,
+) -> StepStats {
+    debug_assert_eq!(params.len(), l.len);
+    debug_assert_eq!(grad.len(), l.len);
+    let n = mb.old_logp.len();
+    debug_assert!(n > 0);
+    debug_assert_eq!(mb.obs.len(), n * l.obs_dim);
+    debug_assert_eq!(mb.act.len(), n * l.act_dim);
+    let (g_pol, g_val) = grad.split_at_mut(l.policy_len());
+    let (p_pol, p_val) = params.split_at(l.policy_len());
+    let value_at = l.value.rebased(l.policy_len());
+    let Workspace { policy: ws_p, value: ws_v } = ws;
+    let mut policy_side = || policy_step(l, p_pol, mb, clip, g_pol, ws_p);
+    let mut value_side = || value_step(&value_at, p_val, mb, vf_coef, g_val, ws_v);
+    let ([pg, kl, cf], v) = if parallel { rayon::join(&mut policy_side, &mut value_side) } else { (policy_side(), value_side()) };
+    [pg, v, kl, cf]
+}
+
+/// Policy half: forward, clipped surrogate, backward. Returns `[pg_loss, approx_kl, clipfrac]`.
+fn policy_step(
+    l: &Layout,
+    p: &[f32],
+    mb: MinibatchRows<'_>,
+    clip: f32,
+    g: &mut [f32],
+    ws: &mut MlpBufs,
+) -> [f32; 3] {
+    let (n, a) = (mb.old_logp.len(), l.act_dim);
+    let at = l.policy;
+    ws.resize(n, a);
+    mlp_forward(&at, p, mb.obs, n, ws);
+
+    // d loss / d mean into ws.d_out, d loss / d log_std into g[log_std..].
+    let log_std = &p[l.log_std..l.log_std + a];
+    let mut inv_std = [0f32; common::policy::MAX_ACT];
+    for (s, &ls) in inv_std.iter_mut().zip(log_std) {
+        *s = (-ls).exp();
+    }
+    let norm = log_std.iter().sum::<f32>() + a as f32 * HALF_LN_2PI;
+    let g_ls = &mut g[l.log_std..l.log_std + a];
+    g_ls.fill(0.0);
+    let inv_n = 1.0 / n as f32;
+    let (mut pg_sum, mut kl_sum, mut cf_sum) = (0f64, 0f64, 0f64);
+    let mut z = [0f32; common::policy::MAX_ACT];
+    for i in 0..n {
+        let mean = &ws.out[i * a..(i + 1) * a];
+        let act = &mb.act[i * a..(i + 1) * a];
+        let mut quad = 0f32;
+        for j in 0..a {
+            z[j] = (act[j] - mean[j]) * inv_std[j];
+            quad += z[j] * z[j];
+        }
+        let new_logp = quad * -0.5 - norm;
+        let logratio = new_logp - mb.old_logp[i];
+        let ratio = logratio.exp();
+        let adv = mb.adv[i];
+        let pg1 = ratio * -adv;
+        let pg2 = ratio.clamp(1.0 - clip, 1.0 + clip) * -adv;
+        pg_sum += f64::from(pg1.max(pg2));
+        kl_sum += f64::from((ratio - 1.0) - logratio);
+        cf_sum += f64::from(u8::from((ratio - 1.0).abs() > clip));
+        // max picks pg1 on ties; where pg2 wins, the ratio is outside the clip range (the
+        // two are equal inside it) and the clamp passes no gradient.
+        let g_ratio = if pg1 >= pg2 { -adv * inv_n } else { 0.0 };
+        let g_logp = g_ratio * ratio;
+        let d_mean = &mut ws.d_out[i * a..(i + 1) * a];
+        for j in 0..a {
+            // logp = −½ Σ z² − Σ log σ − c, z = (a − μ)/σ.
+            d_mean[j] = g_logp * z[j] * inv_std[j];
+            g_ls[j] += g_logp * (z[j] * z[j] - 1.0);
+        }
+    }
+    mlp_backward(&at, p, mb.obs, n, ws, g);
+    let inv_n = 1.0 / n as f64;
+    [(pg_sum * inv_n) as f32, (kl_sum * inv_n) as f32, (cf_sum * inv_n) as f32]
+}
+
+/// Value half: forward, `vf_coef ·` MSE, backward. Returns the MSE.
+fn value_step(
+    at: &MlpAt,
+    p: &[f32],
+    mb: MinibatchRows<'_>,
+    vf_coef: f32,
+    g: &mut [f32],
+    ws: &mut MlpBufs,
+) -> f32 {
+    let n = mb.old_logp.len();
+    ws.resize(n, 1);
+    mlp_forward(at, p, mb.obs, n, ws);
+    let scale = 2.0 * vf_coef / n as f32;
+    let mut sum = 0f64;
+    for ((d, &v), &r) in ws.d_out.iter_mut().zip(&ws.out).zip(mb.ret) {
+        let e = v - r;
+        sum += f64::from(e * e);
+        *d = scale * e;
+    }
+    mlp_backward(at, p, mb.obs, n, ws, g);
+    (sum / n as f64) as f32
+}
+
+/// V(s) for every row of `obs` (`[n, obs]`) into `out` (`[n]`).
+pub(crate) fn values(l: &Layout, params: &[f32], obs: &[f32], out: &mut [f32]) {
+    let at = l.value;
+    infer(&at, params, obs, out);
+}
+
+/// Policy means for every row of `obs` into `out` (`[n, act]`).
+pub(crate) fn policy_means(l: &Layout, params: &[f32], obs: &[f32], out: &mut [f32]) {
+    infer(&l.policy, params, obs, out);
+}
+
+fn infer(at: &MlpAt, params: &[f32], obs: &[f32], out: &mut [f32]) {
+    let (d_in, d_out) = (at.d_in, at.d_out);
+    let mut ws = MlpBufs::default();
+    for (x, o) in obs.chunks(INFER_CHUNK * d_in).zip(out.chunks_mut(INFER_CHUNK * d_out)) {
+        let n = x.len() / d_in;
+        ws.resize(n, d_out);
+        mlp_forward(at, params, x, n, &mut ws);
+        o.copy_from_slice(&ws.out[..n * d_out]);
+    }
+}
+
+/// `h1 = tanh(x W1 + b1)`, `h2 = tanh(h1 W2 + b2)`, `out = h2 W3 + b3` into `ws`.
+fn mlp_forward(at: &MlpAt, p: &[f32], x: &[f32], n: usize, ws: &mut MlpBufs) {
+    let (d_in, d_out) = (at.d_in, at.d_out);
+    let h1 = &mut ws.h1[..n * H];
+    fill_rows(h1, &p[at.b1..at.w2]);
+    gemm(n, H, d_in, h1, H, x, d_in, 1, &p[at.w1..at.b1], H, 1, true); // [n, 64]
+    tanh_in_place(h1);
+    let h2 = &mut ws.h2[..n * H];
+    fill_rows(h2, &p[at.b2..at.w3]);
+    gemm(n, H, H, h2, H, h1, H, 1, &p[at.w2..at.b2], H, 1, true); // [n, 64]
+    tanh_in_place(h2);
+    let out = &mut ws.out[..n * d_out];
+    fill_rows(out, &p[at.b3..at.end]);
+    gemm(n, d_out, H, out, d_out, h2, H, 1, &p[at.w3..at.b3], d_out, 1, true); // [n, out]
+}
+
+/// Backward of [`mlp_forward`] from `ws.d_out` (d loss / d out): writes the gradients of
+/// `w1..b3` into `g` at the same offsets (the input's gradient is not needed).
+/// Clobbers `ws.h2` (turned into d loss / d z2) and `ws.dh`.
+fn mlp_backward(at: &MlpAt, p: &[f32], x: &[f32], n: usize, ws: &mut MlpBufs, g: &mut [f32]) {
+    let (d_in, d_out) = (at.d_in, at.d_out);
+    let MlpBufs { h1, h2, d_out: dy, dh, .. } = ws;
+    let (h1, h2, dy, dh) = (&mut h1[..n * H], &mut h2[..n * H], &dy[..n * d_out], &mut dh[..n * H]);
+    // Layer 3: dW3 = h2ᵀ dy, db3 = Σ dy, dh2 = dy W3ᵀ.
+    gemm(H, d_out, n, &mut g[at.w3..at.b3], d_out, h2, 1, H, dy, d_out, 1, false); // [64, out]
+    col_sums(dy, d_out, &mut g[at.b3..at.end]);
+    gemm(n, H, d_out, dh, H, dy, d_out, 1, &p[at.w3..at.b3], 1, d_out, false); // [n, 64]
+    // dz2 = dh2 ⊙ (1 − h2²), stored over h2 (h2 is not needed after this).
+    tanh_backward(h2, dh);
+    let dz2 = &*h2;
+    // Layer 2: dW2 = h1ᵀ dz2, db2 = Σ dz2, dh1 = dz2 W2ᵀ.
+    gemm(H, H, n, &mut g[at.w2..at.b2], H, h1, 1, H, dz2, H, 1, false); // [64, 64]
+    col_sums(dz2, H, &mut g[at.b2..at.w3]);
+    gemm(n, H, H, dh, H, dz2, H, 1, &p[at.w2..at.b2], 1, H, false); // [n, 64]
+    // dz1 = dh1 ⊙ (1 − h1²), stored over h1.
+    tanh_backward(h1, dh);
+    let dz1 = &*h1;
+    // Layer 1: dW1 = xᵀ dz1, db1 = Σ dz1.
+    gemm(d_in, H, n, &mut g[at.w1..at.b1], H, x, 1, d_in, dz1, H, 1, false); // [in, 64]
+    col_sums(dz1, H, &mut g[at.b1..at.w2]);
+}
+
+/// `dst[m, n] (+)= A[m, k] · B[k, n]` for strided views: element `(i, j)` of A is
+/// `a[i * a_rs + j * a_cs]`, likewise B; `dst` is row-major with row stride `d_rs`.
+/// With `accumulate` false `dst` is overwritten (never read).
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    d_rs: usize,
+    a: &[f32],
+    a_rs: usize,
+    a_cs: usize,
+    b: &[f32],
+    b_rs: usize,
+    b_cs: usize,
+    accumulate: bool,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst.fill(0.0);
+        }
+        return;
+    }
+    // Every index the kernel can touch must be inside its slice.
+    assert!(n <= d_rs && (m - 1) * d_rs + n <= dst.len(), "gemm: dst too small");
+    assert!((m - 1) * a_rs + (k - 1) * a_cs < a.len(), "gemm: lhs too small");
+    assert!((k - 1) * b_rs + (n - 1) * b_cs < b.len(), "gemm: rhs too small");
+    let s = |x: usize| isize::try_from(x).expect("strides should fit in isize");
+    // SAFETY: the asserts above keep every element `gemm` reads or writes inside the three
+    // slices; `dst` is borrowed mutably, so it cannot alias `a` or `b`; single-threaded.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            s(d_rs),
+            accumulate,
+            a.as_ptr(),
+            s(a_cs),
+            s(a_rs),
+            b.as_ptr(),
+            s(b_cs),
+            s(b_rs),
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// Every row of `dst` (row length `row.len()`) set to `row`.
+fn fill_rows(dst: &mut [f32], row: &[f32]) {
+    for r in dst.chunks_exact_mut(row.len()) {
+        r.copy_from_slice(row);
+    }
+}
+
+/// tanh for f32, as Eigen's `generic_fast_tanh_float`: a [13/6] rational approximation on
+/// the clamped input (error a few ulp: under 6e-7 absolute, tested). Unlike
+/// libm's scalar call it vectorises, which made it ~10× faster than `f32::tanh` here.
+/// NaN stays NaN (the NaN-skip of an update relies on non-finite values propagating).
+#[inline(always)]
+pub(crate) fn tanh_f32(x: f32) -> f32 {
+    const CLAMP: f32 = 7.905_311;
+    const A1: f32 = 4.893_524_6e-3;
+    const A3: f32 = 6.372_619_3e-4;
+    const A5: f32 = 1.485_722_4e-5;
+    const A7: f32 = 5.122_297e-8;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
+    const A13: f32 = -2.760_768_5e-16;
+    const B0: f32 = 4.893_525e-3;
+    const B2: f32 = 2.268_434_6e-3;
+    const B4: f32 = 1.185_347e-4;
+    const B6: f32 = 1.198_258_4e-6;
+    let c = if x > CLAMP {
+        CLAMP
+    } else if x < -CLAMP {
+        -CLAMP
+    } else {
+        x
+    };
+    let x2 = c * c;
+    let mut p = A13;
+    p = p * x2 + A11;
+    p = p * x2 + A9;
+    p = p * x2 + A7;
+    p = p * x2 + A5;
+    p = p * x2 + A3;
+    p = p * x2 + A1;
+    p *= c;
+    let mut q = B6;
+    q = q * x2 + B4;
+    q = q * x2 + B2;
+    q = q * x2 + B0;
+    if c.abs() < 4e-4 { c } else { p / q }
+}
+
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn tanh_in_place(x: &mut [f32]) {
+    for v in x {
+        *v = tanh_f32(*v);
+    }
+}
+
+/// `h ← dh ⊙ (1 − h²)`: the gradient through tanh given its output `h`.
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn tanh_backward(h: &mut [f32], dh: &[f32]) {
+    for (h, &d) in h.iter_mut().zip(dh) {
+        *h = d * (1.0 - *h * *h);
+    }
+}
+
+/// `out[j] = Σ_i x[i, j]` over the rows of `x` (row length `out.len()`), rows in order.
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma",
+    "aarch64+neon"
+))]
+fn col_sums(x: &[f32], cols: usize, out: &mut [f32]) {
+    debug_assert_eq!(out.len(), cols);
+    out.fill(0.0);
+    for row in x.chunks_exact(cols) {
+        for (o, &v) in out.iter_mut().zip(row) {
+            *o += v;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tanh_is_accurate() {
+        let mut worst = 0f64;
+        let mut x = -12.0f32;
+        while x < 12.0 {
+            let d = (f64::from(tanh_f32(x)) - f64::from(x).tanh()).abs();
+            worst = worst.max(d);
+            x += 1.0e-4;
+        }
+        assert!(worst < 6e-7, "worst abs error {worst}");
+        assert!(tanh_f32(f32::NAN).is_nan());
+        assert_eq!(tanh_f32(100.0), 1.0);
+    }
+
+    #[test]
+    fn layout_matches_common() {
+        let l = Layout::new(11, 2);
+        let c = common::policy::PolicyShape { obs_dim: 11, act_dim: 2 }.layout();
+        let p = l.policy;
+        assert_eq!([p.w1, p.b1, p.w2, p.b2, p.w3, p.b3, l.log_std, l.policy_len()], [
+            c.w1, c.b1, c.w2, c.b2, c.w3, c.b3, c.log_std, c.len
+        ]);
+    }
+}
