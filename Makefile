@@ -10,15 +10,28 @@ SCHEME  ?= dt-aware
 ARGS    ?=
 BIN     := target/release
 
-.PHONY: build run test bench fmt check clean clean-shm hparams robot robot-demo
+.PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo
 
 build:
 	$(CARGO) build --release --bins
 
+RESUME  ?=
+
 ## Train: one learner plus ACTORS actors (Ctrl-C stops every process it started).
+## RESUME=runs/<id> continues that run from its newest intact checkpoint instead.
 run: build
+ifeq ($(RESUME),)
 	$(BIN)/learner run --task $(TASK) --cycle-time-ms $(DT_MS) --actors $(ACTORS) \
 		--total-physics-steps $(STEPS) --seed $(SEED) --scheme $(SCHEME) $(ARGS)
+else
+	$(BIN)/learner run --resume $(RESUME) $(ARGS)
+endif
+
+## Fault soak (not part of `make test`): kills and restarts actors and once the learner.
+SOAK_S ?= 300
+soak: build
+	$(CARGO) build --release -p dtppo-tests --bins
+	$(BIN)/dtppo-soak --seconds $(SOAK_S)
 
 ## Resolved b, m, γ, λ under every scheme at DT_MS.
 hparams: build
@@ -62,8 +75,9 @@ check:
 	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
 
 ## Remove the iceoryx2 shared memory and files a killed run left behind.
+## Run it only when no dtppo run is running.
 clean-shm:
-	rm -f /dev/shm/iox2_* ; rm -rf /tmp/iceoryx2
+	rm -rf /dev/shm/dtppo_* /tmp/iceoryx2/dtppo_* /tmp/iceoryx2/nodes/dtppo_* /tmp/iceoryx2/services/dtppo_*
 
 clean:
 	$(CARGO) clean

@@ -194,6 +194,51 @@ mod tests {
         assert_eq!(r.obs(), &[0.0], "a new episode started");
     }
 
+    /// An env whose third physics step returns NaN in the observation.
+    struct Faulty {
+        steps: usize,
+    }
+
+    impl Env for Faulty {
+        fn obs_dim(&self) -> usize {
+            2
+        }
+        fn act_dim(&self) -> usize {
+            1
+        }
+        fn physics_dt(&self) -> f32 {
+            0.002
+        }
+        fn reset(&mut self, _rng: &mut ChaCha8Rng) {
+            self.steps = 0;
+        }
+        fn set_action(&mut self, _action: &[f32]) {}
+        fn step(&mut self) -> PhysicsStep {
+            self.steps += 1;
+            PhysicsStep { reward: if self.steps == 3 { f32::INFINITY } else { 1.0 }, terminated: false }
+        }
+        fn observe(&self, out: &mut [f32]) {
+            out[0] = self.steps as f32;
+            out[1] = if self.steps == 3 { f32::NAN } else { 0.0 };
+        }
+    }
+
+    #[test]
+    fn non_finite_values_end_the_episode_and_are_counted() {
+        let mut r = Repeated::new(Faulty { steps: 0 }, 1, 100, ChaCha8Rng::seed_from_u64(0));
+        let mut fin = [0f32; 2];
+        r.step(&[0.0], &mut fin);
+        r.step(&[0.0], &mut fin);
+        let (s, end) = r.step(&[0.0], &mut fin);
+        assert!(s.terminated && !s.truncated, "the faulty step ends the episode");
+        assert_eq!(s.reward, 0.0, "no infinite reward reaches the learner");
+        assert!(fin.iter().all(|x| x.is_finite()));
+        assert!(end.is_some());
+        assert_eq!(r.nonfinite_resets(), 1);
+        assert_eq!(r.obs(), &[0.0, 0.0], "a fresh episode started");
+        assert!(r.obs().iter().all(|x| x.is_finite()));
+    }
+
     #[test]
     fn termination_inside_a_repeat_stops_the_repeat() {
         let mut r = wrap(8, 1200, Some(13));

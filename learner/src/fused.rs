@@ -134,6 +134,7 @@ pub(crate) type StepStats = [f32; 4];
 ///
 /// With `parallel`, the policy and value halves (independent until the final sum) run on
 /// two threads; each half's arithmetic is the same either way, so the result is too.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn loss_and_grad(
     l: &Layout,
     params: &[f32],
@@ -390,13 +391,7 @@ pub(crate) fn tanh_f32(x: f32) -> f32 {
     const B2: f32 = 2.268_434_6e-3;
     const B4: f32 = 1.185_347e-4;
     const B6: f32 = 1.198_258_4e-6;
-    let c = if x > CLAMP {
-        CLAMP
-    } else if x < -CLAMP {
-        -CLAMP
-    } else {
-        x
-    };
+    let c = x.clamp(-CLAMP, CLAMP); // NaN stays NaN
     let x2 = c * c;
     let mut p = A13;
     p = p * x2 + A11;

@@ -2,7 +2,7 @@
 //! surrogate + value-MSE loss, the epoch/minibatch loop, and the conversion of the policy to
 //! and from the flat-weights layout of [`common::policy`].
 //!
-//! Everything runs on burn's pure-Rust `flex` CPU backend with autodiff. Choices made here on
+//! Everything runs on burn's pure-Rust `flex` CPU backend. Choices made here on
 //! purpose (see `shared/reference/ppo-defaults.md`):
 //! - separate policy and value MLPs `in → 64 → 64 → out`, tanh hidden activations;
 //! - initialisation: the framework default for `Linear` (burn's and PyTorch's are the same,
@@ -12,7 +12,10 @@
 //!   its bias 0; log σ starts at 0;
 //! - loss = pg_loss + vf_coef · mean((V − ret)²): the plain MSE, **no 0.5 factor** (the paper's
 //!   code), no value clipping, no entropy bonus, no gradient clipping;
-//! - hidden tanh computed as `2σ(2x) − 1` (same function, faster on flex; see the private `tanh`);
+//! - each minibatch step's loss and gradient come from [`crate::fused`] (both MLPs' forward,
+//!   loss and backward hand-fused; ~7× faster than the autodiff graph, see
+//!   `docs/learner-profile.md`), checked in the tests against this file's burn-graph loss;
+//!   burn's Adam applies them to one flat parameter tensor holding both nets;
 //! - advantages normalised once per update over the whole batch (mean, unbiased std + 1e-8,
 //!   as `torch.Tensor.std`), then `epochs` passes of shuffled minibatches, one Adam step each.
 

@@ -429,6 +429,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         returns: Vec::with_capacity(b),
     };
     let mut update = resumed.as_ref().map_or(0, |s| s.update);
+    let mut skipped_updates = 0u64;
     let shape_for_ckpt = shape;
     let save = |s: LearnerState| -> Result<(), TrainError> {
         let tensors = resume::policy_tensors(shape_for_ckpt, &s.ppo.policy);
@@ -600,7 +601,18 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             batch.returns.extend_from_slice(&ret);
         }
         let explained_variance = explained_variance(values, &batch.returns);
-        let stats = ppo.update(&batch);
+        let before = ppo.state();
+        let mut stats = ppo.update(&batch);
+        if !stats.skipped && !ppo.policy_flat().iter().all(|w| w.is_finite()) {
+            // A finite loss can still produce non-finite weights (an overflowing step): keep
+            // the previous weights and optimiser state, and report the update as skipped.
+            tracing::warn!("update {update} produced non-finite weights; keeping the previous ones");
+            ppo.restore(&before).map_err(TrainError::Resume)?;
+            stats.skipped = true;
+        }
+        if stats.skipped {
+            skipped_updates += 1;
+        }
         let update_s = t_update.elapsed().as_secs_f64();
 
         // ---- broadcast
@@ -691,6 +703,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     } else {
         recent_returns[recent_returns.len().saturating_sub(tail)..].iter().sum::<f64>() / tail.min(recent_returns.len()) as f64
     };
+    if skipped_updates > 0 {
+        tracing::warn!("{skipped_updates} updates were skipped for non-finite values");
+    }
     Ok(TrainSummary { run_dir, updates: update, physics_steps, final_return, wall_s: start.elapsed().as_secs_f64(), interrupted })
 }
 

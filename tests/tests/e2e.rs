@@ -407,3 +407,29 @@ fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("header");
     assert_eq!(header["policy.layer1.weight"]["shape"], serde_json::json!([9, 64]));
 }
+
+#[test]
+fn after_every_process_is_sigkilled_the_next_run_starts_cleanly() {
+    use std::os::unix::process::CommandExt;
+    let s = Scratch::new("stale");
+    let mut c = learner_run(&s, &["--total-physics-steps", "100000000"]);
+    c.process_group(0).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    let mut g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
+    let pgid = g.0.id();
+    let metrics = s.run_dir().join("metrics.csv");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 3 {
+        assert!(start.elapsed() < LIMIT, "training never started");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let st = std::process::Command::new("kill").args(["-KILL", "--", &format!("-{pgid}")]).status();
+    assert!(st.expect("kill runs").success());
+    let _ = g.0.wait();
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(!leftovers(&s.run_id).is_empty(), "a SIGKILLed run leaves its shared memory behind");
+    // The same run id again: iceoryx2 finds the dead nodes and cleans them up on open.
+    let out = run_bounded(learner_run(&s, &["--total-physics-steps", "32000"]), LIMIT);
+    assert!(out.status.success(), "the next run failed: {}", String::from_utf8_lossy(&out.stderr));
+    check_run(&s, 2);
+    assert_eq!(leftovers(&s.run_id), Vec::<String>::new());
+}

@@ -12,7 +12,7 @@ use dtppo_tests::{Csv, Guard, Scratch, run_bounded};
 use crate::{ACTOR, learner_run};
 
 /// The emulator binary under test.
-const EMULATOR: &str = env!("CARGO_BIN_EXE_ur5-emulator");
+const EMULATOR: &str = env!("CARGO_BIN_EXE_dtppo-ur5-emulator");
 /// Safety limit on every wait (keeps a hung child from hanging the suite; not a timing check).
 const LIMIT: Duration = Duration::from_secs(300);
 /// A tight box around the reset pose (its end-effector is at y = -0.019, z = 0.770), so

@@ -26,9 +26,10 @@ impl Pacer {
         self.next = Instant::now() + self.period;
     }
 
-    /// Waits for the next deadline. Returns `false` on an overrun (the deadline had
-    /// already passed); the grid is then re-anchored at now, so a stall is not followed
-    /// by a burst of short cycles.
+    /// Waits for the next deadline. Returns `false` on an overrun: the deadline had
+    /// already passed (the grid is then re-anchored at now, so a stall is not followed by
+    /// a burst of short cycles), or the OS woke the thread more than a tenth of a period
+    /// late.
     pub fn wait(&mut self) -> bool {
         let now = Instant::now();
         if now > self.next {
@@ -43,8 +44,10 @@ impl Pacer {
             // Busy wait on purpose: the last stretch before a real-time deadline.
             std::hint::spin_loop();
         }
+        let late = Instant::now() - self.next > self.period / 10;
+        self.overruns += u64::from(late);
         self.next += self.period;
-        true
+        !late
     }
 
     /// Overruns so far.
@@ -120,12 +123,14 @@ mod tests {
         let mut p = Pacer::new(Duration::from_millis(5), Duration::from_millis(1));
         let start = Instant::now();
         for _ in 0..10 {
-            assert!(p.wait());
+            // A loaded machine may wake a wait late (counted); it is never early.
+            p.wait();
         }
-        // Ten deadlines are at least 50 ms after the start (never earlier).
+        // Ten deadlines are at least 50 ms after the start.
         assert!(start.elapsed() >= Duration::from_millis(50));
+        let before = p.overruns();
         std::thread::sleep(Duration::from_millis(20));
         assert!(!p.wait(), "a missed deadline is an overrun");
-        assert_eq!(p.overruns(), 1);
+        assert_eq!(p.overruns(), before + 1);
     }
 }

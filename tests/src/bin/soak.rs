@@ -1,0 +1,155 @@
+//! `dtppo-soak` (`make soak`): trains for a bounded time while SIGKILLing random actors
+//! (the learner restarts them) and once the learner (then resumes the run), and prints
+//! kills survived, updates done, transitions lost or duplicated (must be 0), resumes.
+//! Exit status 1 when anything was lost or duplicated.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
+}
+
+fn children(pid: u32) -> Vec<u32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+fn rows(path: &Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect()
+}
+
+/// A tiny deterministic generator for kill times and victims (xorshift64*).
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self, n: u64) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) % n.max(1)
+    }
+}
+
+fn spawn(bin_dir: &Path, root: &Path, args: &[String], log: &Path) -> Child {
+    let f = std::fs::OpenOptions::new().create(true).append(true).open(log).expect("soak log should open");
+    Command::new(bin_dir.join("learner"))
+        .current_dir(root)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(f)
+        .spawn()
+        .expect("learner should start")
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let seconds: f64 = arg(&args, "--seconds").and_then(|s| s.parse().ok()).unwrap_or(300.0);
+    let exe = std::env::current_exe().expect("own path");
+    let bin_dir: PathBuf = exe.parent().expect("bin dir").to_owned();
+    let root: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("root").to_owned();
+    let run_id = format!("soak-{}", std::process::id());
+    let runs_dir = std::env::temp_dir().join(format!("dtppo-soak-{}", std::process::id()));
+    let run_dir = runs_dir.join(&run_id);
+    let budget = 1_000_000_000u64;
+    let base: Vec<String> = ["run", "--quiet", "--checkpoint-every", "5", "--actors", "2", "--run-id", &run_id]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(["--total-physics-steps".to_owned(), budget.to_string(), "--runs-dir".to_owned(), runs_dir.display().to_string()])
+        .collect();
+    let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+    let start = Instant::now();
+    std::fs::create_dir_all(&runs_dir).expect("soak folder");
+    let log = runs_dir.join("learner.log");
+    let mut learner = spawn(&bin_dir, &root, &base, &log);
+    let (mut actor_kills, mut learner_kills, mut resumes) = (0u64, 0u64, 0u64);
+    let learner_kill_at = seconds * 0.5;
+    while start.elapsed().as_secs_f64() < seconds {
+        std::thread::sleep(Duration::from_millis(500 + rng.next(2500)));
+        if let Ok(Some(st)) = learner.try_wait() {
+            let text = std::fs::read_to_string(&log).unwrap_or_default();
+            let tail: Vec<&str> = text.lines().rev().take(5).collect();
+            eprintln!("learner exited early: {st}; its log ends: {:?}", tail);
+            break;
+        }
+        if learner_kills == 0 && start.elapsed().as_secs_f64() > learner_kill_at {
+            let _ = learner.kill();
+            let _ = learner.wait();
+            learner_kills += 1;
+            std::thread::sleep(Duration::from_millis(500));
+            let resume = vec!["run".to_owned(), "--quiet".to_owned(), "--resume".to_owned(), run_dir.display().to_string()];
+            learner = spawn(&bin_dir, &root, &resume, &log);
+            resumes += 1;
+            continue;
+        }
+        let kids = children(learner.id());
+        if !kids.is_empty() {
+            let victim = kids[rng.next(kids.len() as u64) as usize];
+            if Command::new("kill").args(["-KILL", &victim.to_string()]).status().is_ok_and(|s| s.success()) {
+                actor_kills += 1;
+            }
+        }
+    }
+    // Stop: SIGINT lets the learner stop its actors and clean up.
+    let _ = Command::new("kill").args(["-INT", &learner.id().to_string()]).status();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while learner.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = learner.kill();
+    let _ = learner.wait();
+
+    // Audit: every update holds exactly b transitions of its own version, and within an
+    // actor incarnation (a run of indices from 0) no index appears twice or is skipped.
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("meta.json")).unwrap_or_default()).unwrap_or_default();
+    let b = meta["resolved"]["hp"]["batch_size"].as_u64().unwrap_or(0);
+    let audit = rows(&run_dir.join("batches.csv"));
+    let mut per_update: HashMap<u64, u64> = HashMap::new();
+    let mut next: HashMap<u64, u64> = HashMap::new();
+    let (mut lost, mut duplicated, mut stale) = (0u64, 0u64, 0u64);
+    for r in &audit {
+        let f = |i: usize| r.get(i).and_then(|x| x.parse::<u64>().ok()).unwrap_or(0);
+        let (u, a, v, first, last, len) = (f(0), f(1), f(2), f(3), f(4), f(5));
+        *per_update.entry(u).or_default() += len;
+        if v != u {
+            stale += len;
+        }
+        let expected = next.get(&a).copied().unwrap_or(0);
+        if first != expected && first != 0 {
+            if first < expected {
+                duplicated += expected - first;
+            } else {
+                lost += first - expected;
+            }
+        }
+        next.insert(a, last + 1);
+    }
+    for (_, n) in per_update.iter() {
+        if *n != b {
+            lost += b.saturating_sub(*n);
+            duplicated += n.saturating_sub(b);
+        }
+    }
+    let updates = per_update.len();
+    println!("soak: {seconds:.0} s");
+    println!("kills survived: {actor_kills} actors, {learner_kills} learner");
+    println!("resumes: {resumes}");
+    println!("updates done: {updates}");
+    println!("transitions lost: {lost}");
+    println!("transitions duplicated: {duplicated}");
+    println!("stale transitions used: {stale}");
+    let _ = std::fs::remove_dir_all(&runs_dir);
+    if lost + duplicated + stale > 0 || updates == 0 {
+        std::process::exit(1);
+    }
+}
