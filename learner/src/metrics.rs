@@ -46,6 +46,12 @@ pub struct MetricsRow {
     pub collect_s: f64,
     /// Seconds assembling, computing GAE and updating.
     pub update_s: f64,
+    /// Of `update_s`: copying the shares out of shared memory, the value pass and GAE.
+    pub assemble_s: f64,
+    /// Of `update_s`: the PPO epochs (and the non-finite guard).
+    pub epochs_s: f64,
+    /// Seconds publishing the new weights (log append, loan, copy, send, notify).
+    pub publish_s: f64,
     /// The update was skipped (non-finite loss).
     pub skipped: bool,
     /// Rollout samples rejected so far.
@@ -58,7 +64,7 @@ pub struct MetricsRow {
 }
 
 /// Header line of `metrics.csv`.
-pub const METRICS_HEADER: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples,actor_restarts,nonfinite_resets";
+pub const METRICS_HEADER: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples,actor_restarts,nonfinite_resets,time/assemble_s,time/epochs_s,time/publish_s";
 
 /// One actor's share in one update, as recorded in `batches.csv`.
 #[derive(Debug, Clone)]
@@ -164,7 +170,7 @@ impl RunFiles {
         let mut w = self.metrics.lock().unwrap_or_else(|e| e.into_inner());
         writeln!(
             w,
-            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{},{},{}",
+            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{},{},{},{:.5},{:.5},{:.6}",
             m.update,
             m.global_step,
             m.physics_steps,
@@ -184,7 +190,10 @@ impl RunFiles {
             u8::from(m.skipped),
             m.rejected,
             m.actor_restarts,
-            m.nonfinite_resets
+            m.nonfinite_resets,
+            m.assemble_s,
+            m.epochs_s,
+            m.publish_s
         )
         .and_then(|()| w.flush())
         .map_err(io("write", &p))

@@ -601,6 +601,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             batch.returns.extend_from_slice(&ret);
         }
         let explained_variance = explained_variance(values, &batch.returns);
+        let assemble_s = t_update.elapsed().as_secs_f64();
+        let t_epochs = Instant::now();
         let before = ppo.state();
         let mut stats = ppo.update(&batch);
         if !stats.skipped && !ppo.policy_flat().iter().all(|w| w.is_finite()) {
@@ -614,6 +616,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             skipped_updates += 1;
         }
         let update_s = t_update.elapsed().as_secs_f64();
+        let epochs_s = t_epochs.elapsed().as_secs_f64();
+        let t_publish = Instant::now();
 
         // ---- broadcast
         let last = update == r.total_updates;
@@ -623,6 +627,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         if !last {
             publish(&ports, version, &ppo.policy_flat())?;
         }
+        let publish_s = t_publish.elapsed().as_secs_f64();
         let episodic_return = if episodes > 0 { return_sum / f64::from(episodes) } else { f64::NAN };
         if episodes > 0 {
             recent_returns.push(episodic_return);
@@ -645,6 +650,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             policy_version: version,
             collect_s,
             update_s,
+            assemble_s,
+            epochs_s,
+            publish_s,
             skipped: stats.skipped,
             rejected: rejections.malformed + rejections.stale + rejections.duplicate + rejections.out_of_order,
             actor_restarts: actors.as_ref().map_or(0, |a| a.restarts),

@@ -305,6 +305,7 @@ fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
         for n in [1usize, 2, 4] {
             let mut sps = Vec::new();
             let mut upd = Vec::new();
+            let mut phases: [Vec<f64>; 4] = Default::default();
             for r in 0..reps {
                 let run_id = format!("bench-e2e-{}-{dt}-{n}-{r}", std::process::id());
                 let runs_dir = std::env::temp_dir().join(format!("dtppo-bench-{}", std::process::id()));
@@ -330,11 +331,22 @@ fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
                         sps.push(p / w);
                         let mut u: Vec<f64> = rows.iter().filter_map(|r| r[us].parse().ok()).collect();
                         upd.push(stats(&mut u)["median"].as_f64().unwrap_or(f64::NAN));
+                        for (k, name) in ["time/collect_s", "time/assemble_s", "time/epochs_s", "time/publish_s"].iter().enumerate() {
+                            if let Some(c) = col(name) {
+                                let mut v: Vec<f64> = rows.iter().filter_map(|r| r.get(c).and_then(|x| x.parse().ok())).collect();
+                                phases[k].push(stats(&mut v)["median"].as_f64().unwrap_or(f64::NAN));
+                            }
+                        }
                     }
                 }
                 let _ = std::fs::remove_dir_all(&dir);
             }
-            rows.push(json!({"cycle_time_ms": dt, "actors": n, "physics_steps": steps, "physics_steps_per_s": stats(&mut sps), "learner_update_s": stats(&mut upd)}));
+            let [c, a, e, p] = &mut phases;
+            rows.push(json!({
+                "cycle_time_ms": dt, "actors": n, "physics_steps": steps,
+                "physics_steps_per_s": stats(&mut sps), "learner_update_s": stats(&mut upd),
+                "cycle_s": {"collect": stats(c), "assemble_values_gae": stats(a), "epochs": stats(e), "publish": stats(p)},
+            }));
         }
     }
     json!({"what": "learner run (learning included), physics steps / wall seconds of the run", "rows": rows})
@@ -504,9 +516,30 @@ fn markdown(r: &Value) -> String {
             spread(&row["learner_update_s"])
         );
     }
+    let ms = |v: &Value| v.as_f64().map_or_else(|| "–".to_owned(), |x| format!("{:.2}", x * 1000.0));
+    s += "\n## Where one update cycle goes (end-to-end runs, median milliseconds per update)\n\n";
+    s += "`collect` is the learner waiting for every actor's share (actors stepping physics with the policy in the loop, plus transport); `assemble` copies the shares out of shared memory and runs the value pass and GAE; `epochs` is the 10 PPO epochs; `publish` logs and broadcasts the new weights.\n\n";
+    s += "| δt (ms) | actors | collect | assemble + values + GAE | epochs | publish |\n|---|---|---|---|---|---|\n";
+    for row in r["end_to_end"]["rows"].as_array().into_iter().flatten() {
+        let c = &row["cycle_s"];
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} |\n",
+            row["cycle_time_ms"],
+            row["actors"],
+            ms(&c["collect"]["median"]),
+            ms(&c["assemble_values_gae"]["median"]),
+            ms(&c["epochs"]["median"]),
+            ms(&c["publish"]["median"])
+        );
+    }
     s += &format!("\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}\n", match r["full_run"]["wall_s"].as_f64() {
         Some(w) => format!("{w:.1} s wall"),
         None => "not run (quick preset)".into(),
     });
+    for notes in ["docs/learner-profile.md", "docs/profile-notes.md"] {
+        if let Ok(text) = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap_or(Path::new(".")).join(notes)) {
+            s += &format!("\n---\n\n_From `{notes}` (hand-written, not regenerated):_\n\n{text}\n");
+        }
+    }
     s
 }
