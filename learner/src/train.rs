@@ -338,8 +338,15 @@ fn header_problem(h: &RolloutHeader, payload_len: usize, r: &Resolved) -> Option
     if h.wire_version != WIRE_VERSION {
         return Some(format!("wire version {} (expected {WIRE_VERSION})", h.wire_version));
     }
-    if h.config_hash != r.config_hash {
-        return Some(format!("config hash {:016x} (expected {:016x})", h.config_hash, r.config_hash));
+    if h.obs_dim as usize != r.obs_dim || h.act_dim as usize != r.act_dim {
+        return Some(format!(
+            "observation/action sizes {} / {} (this run's task {} has {} / {})",
+            h.obs_dim,
+            h.act_dim,
+            r.config.task.name(),
+            r.obs_dim,
+            r.act_dim
+        ));
     }
     if actor >= r.config.actors {
         return Some(format!("actor id {actor} (allowed 0..{})", r.config.actors));
@@ -348,8 +355,11 @@ fn header_problem(h: &RolloutHeader, payload_len: usize, r: &Resolved) -> Option
     if h.len as usize != share || payload_len != share {
         return Some(format!("length {} / payload {payload_len} (expected {share})", h.len));
     }
-    if h.obs_dim as usize != r.obs_dim || h.act_dim as usize != r.act_dim {
-        return Some(format!("sizes obs {} act {} (expected {} {})", h.obs_dim, h.act_dim, r.obs_dim, r.act_dim));
+    if h.config_hash != r.config_hash {
+        return Some(format!(
+            "config hash {:016x} (expected {:016x}: the actor runs another config — task, δt or hyper-parameters differ)",
+            h.config_hash, r.config_hash
+        ));
     }
     None
 }

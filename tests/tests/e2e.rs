@@ -433,3 +433,39 @@ fn after_every_process_is_sigkilled_the_next_run_starts_cleanly() {
     check_run(&s, 2);
     assert_eq!(leftovers(&s.run_id), Vec::<String>::new());
 }
+
+#[test]
+fn an_actor_of_another_config_is_refused_at_attach_with_what_differs() {
+    let s = Scratch::new("attach");
+    let mut c = learner_run(&s, &["--total-physics-steps", "100000000", "--actors", "1"]);
+    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    let _g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
+    let metrics = s.run_dir().join("metrics.csv");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 2 {
+        assert!(start.elapsed() < LIMIT, "training never started");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // A run folder of the double pendulum, pointed at this learner's services.
+    let other = s.runs_dir.join("other");
+    std::fs::create_dir_all(&other).expect("folder");
+    let cfg = std::fs::read_to_string(s.run_dir().join("config.toml")).expect("config");
+    let cfg = cfg
+        .lines()
+        .map(|l| match l.split('=').next().map(str::trim) {
+            Some("task") => "task = \"double-pendulum\"".to_owned(),
+            Some("physics_dt_ms") => "physics_dt_ms = 4.0".to_owned(),
+            Some("episode_s") => "episode_s = 16.0".to_owned(),
+            _ => l.to_owned(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(other.join("config.toml"), cfg).expect("write");
+    let mut a = std::process::Command::new(crate::ACTOR);
+    a.args(["run", "--run-id", &s.run_id, "--actor-id", "0", "--learner-timeout-s", "30", "--run-dir"]).arg(&other);
+    let out = run_bounded(a, LIMIT);
+    assert!(!out.status.success(), "a mismatched actor must not join");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("task: learner reacher, actor double-pendulum"), "{err}");
+    assert!(err.contains("observation size") || err.contains("action size: learner 2, actor 1"), "{err}");
+}
