@@ -10,7 +10,7 @@ SCHEME  ?= dt-aware
 ARGS    ?=
 BIN     := target/release
 
-.PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo
+.PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo experiment
 
 build:
 	$(CARGO) build --release --bins
@@ -81,3 +81,11 @@ clean-shm:
 
 clean:
 	$(CARGO) clean
+
+## Paper-reproduction sweep: configs/experiments/$(EXP).toml at PRESET (quick or full), JOBS runs
+## at a time; rerunning resumes. Writes runs/experiments/$(EXP)-$(PRESET)/ (summary.csv, figure.png/svg).
+EXP     ?= fig1
+PRESET  ?= quick
+JOBS    ?= 1
+experiment: build
+	$(BIN)/learner sweep --spec configs/experiments/$(EXP).toml --preset $(PRESET) --jobs $(JOBS) $(ARGS)

@@ -159,7 +159,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
                 .into_iter()
                 .find(|t| t.name() == a.task)
                 .with_context(|| format!("unknown --task {}; allowed: reacher, double-pendulum", a.task))?;
-            let config = a.config.unwrap_or_else(|| PathBuf::from(format!("configs/{}.toml", task.name().replace('-', "_"))));
+            let config =
+                a.config.unwrap_or_else(|| PathBuf::from(format!("configs/{}.toml", task.name().replace('-', "_"))));
             let mut o = Overrides::default();
             o.set("task", Some(task.name()));
             let r = RunConfig::load(&config, &o)?.resolve()?;

@@ -203,7 +203,10 @@ pub fn attach_mismatch(h: &WeightsHeader, r: &Resolved) -> Option<String> {
         diffs.push(format!("action size: learner {}, actor {}", h.act_dim, r.act_dim));
     }
     if diffs.is_empty() && h.config_hash != r.config_hash {
-        diffs.push(format!("config hash: learner {:016x}, actor {:016x} (a setting differs)", h.config_hash, r.config_hash));
+        diffs.push(format!(
+            "config hash: learner {:016x}, actor {:016x} (a setting differs)",
+            h.config_hash, r.config_hash
+        ));
     }
     (!diffs.is_empty()).then(|| diffs.join("; "))
 }

@@ -178,9 +178,9 @@ impl Overrides {
 
     /// Parses `key=value` (value in TOML syntax; a bare word is taken as a string).
     pub fn set_raw(&mut self, assignment: &str) -> Result<(), ConfigError> {
-        let (key, raw) = assignment.split_once('=').ok_or_else(|| {
-            invalid("--set", assignment, "key=value with a config key, e.g. gamma=0.98")
-        })?;
+        let (key, raw) = assignment
+            .split_once('=')
+            .ok_or_else(|| invalid("--set", assignment, "key=value with a config key, e.g. gamma=0.98"))?;
         let key = key.trim();
         let raw = raw.trim();
         let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
@@ -195,15 +195,15 @@ impl Overrides {
 impl RunConfig {
     /// Loads a config file and applies flag overrides (file < flags), without validation.
     pub fn load(path: &Path, overrides: &Overrides) -> Result<RunConfig, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
         Self::from_toml_str(&text, &path.display().to_string(), overrides)
     }
 
     /// Parses TOML text and applies overrides.
     pub fn from_toml_str(text: &str, origin: &str, overrides: &Overrides) -> Result<RunConfig, ConfigError> {
-        let mut table: toml::Table =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { origin: origin.to_owned(), message: e.to_string() })?;
+        let mut table: toml::Table = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { origin: origin.to_owned(), message: e.to_string() })?;
         for (key, value) in &overrides.0 {
             if !KEYS.contains(&key.as_str()) {
                 return Err(invalid("flag", key, format!("one of {}", KEYS.join(", "))));
@@ -256,7 +256,11 @@ impl RunConfig {
             )
         })?;
         let episode_physics_steps = whole_ratio(self.episode_s * 1000.0, self.physics_dt_ms).ok_or_else(|| {
-            invalid("episode_s", self.episode_s, format!("a whole multiple of physics_dt_ms = {} ms", self.physics_dt_ms))
+            invalid(
+                "episode_s",
+                self.episode_s,
+                format!("a whole multiple of physics_dt_ms = {} ms", self.physics_dt_ms),
+            )
         })?;
         if self.batch_size == 0 {
             return Err(invalid("batch_size", 0, "an integer ≥ 1"));
@@ -449,11 +453,15 @@ mod tests {
 
     #[test]
     fn unknown_and_missing_keys_are_refused() {
-        let t = err_text(RunConfig::from_toml_str(&format!("{REACHER_TOML}\nbatchsize = 3\n"), "test", &Overrides::default())
-            .and_then(|c| c.resolve()));
+        let t = err_text(
+            RunConfig::from_toml_str(&format!("{REACHER_TOML}\nbatchsize = 3\n"), "test", &Overrides::default())
+                .and_then(|c| c.resolve()),
+        );
         assert!(t.contains("batchsize"), "{t}");
-        let without_seed: String = REACHER_TOML.lines().filter(|l| !l.starts_with("seed")).collect::<Vec<_>>().join("\n");
-        let t = err_text(RunConfig::from_toml_str(&without_seed, "test", &Overrides::default()).and_then(|c| c.resolve()));
+        let without_seed: String =
+            REACHER_TOML.lines().filter(|l| !l.starts_with("seed")).collect::<Vec<_>>().join("\n");
+        let t =
+            err_text(RunConfig::from_toml_str(&without_seed, "test", &Overrides::default()).and_then(|c| c.resolve()));
         assert!(t.contains("seed"), "{t}");
         let mut o = Overrides::default();
         o.set_raw("gama=0.9").expect("syntax ok");
@@ -468,7 +476,13 @@ mod tests {
         let base = REACHER_TOML;
         let replace = |key: &str, value: &str| -> String {
             base.lines()
-                .map(|l| if l.split('=').next().map(str::trim) == Some(key) { format!("{key} = {value}") } else { l.to_owned() })
+                .map(|l| {
+                    if l.split('=').next().map(str::trim) == Some(key) {
+                        format!("{key} = {value}")
+                    } else {
+                        l.to_owned()
+                    }
+                })
                 .collect::<Vec<_>>()
                 .join("\n")
         };
@@ -479,8 +493,16 @@ mod tests {
             ("unknown key", format!("{base}\nbatchsize = 3\n"), vec!["batchsize", "unknown field", "batch_size"]),
             ("wrong type", replace("batch_size", "\"big\""), vec!["batch_size", "big", "expected usize"]),
             ("missing field", drop_key("gamma"), vec!["missing field", "gamma"]),
-            ("δt not a multiple", replace("cycle_time_ms", "5.0"), vec!["cycle_time_ms", "5", "whole multiple of physics_dt_ms = 2"]),
-            ("δt below the physics step", replace("cycle_time_ms", "1.0"), vec!["cycle_time_ms", "1", "at least the physics step"]),
+            (
+                "δt not a multiple",
+                replace("cycle_time_ms", "5.0"),
+                vec!["cycle_time_ms", "5", "whole multiple of physics_dt_ms = 2"],
+            ),
+            (
+                "δt below the physics step",
+                replace("cycle_time_ms", "1.0"),
+                vec!["cycle_time_ms", "1", "at least the physics step"],
+            ),
             ("m > b", replace("minibatch_size", "2001"), vec!["minibatch_size", "2001", "1 to batch_size = 2000"]),
             ("zero actors", replace("actors", "0"), vec!["actors", "0", "from 1 to"]),
             ("too many actors", replace("actors", "65"), vec!["actors", "65", "from 1 to 64"]),
@@ -497,7 +519,16 @@ mod tests {
             ("episode not whole", replace("episode_s", "2.4001"), vec!["episode_s", "2.4001", "whole multiple"]),
             ("zero physics step", replace("physics_dt_ms", "0.0"), vec!["physics_dt_ms", "0", "> 0"]),
             ("not TOML", "task = ".to_owned(), vec!["invalid config"]),
-            ("actors above b_δt", format!("{}\n", replace("batch_size", "4").replace("minibatch_size = 50", "minibatch_size = 2").replace("actors = 2", "actors = 8")), vec!["actors", "8", "b_δt = 4"]),
+            (
+                "actors above b_δt",
+                format!(
+                    "{}\n",
+                    replace("batch_size", "4")
+                        .replace("minibatch_size = 50", "minibatch_size = 2")
+                        .replace("actors = 2", "actors = 8")
+                ),
+                vec!["actors", "8", "b_δt = 4"],
+            ),
         ];
         assert!(cases.len() >= 15);
         for (what, text, needles) in cases {

@@ -98,13 +98,7 @@ pub fn scale(base: &BaseHyperParams, ref_cycle_time_ms: f64, cycle_time_ms: f64,
         Scheme::DtAware => (base.gamma.min(base.gamma.powf(ratio)), base.gae_lambda.min(base.gae_lambda.powf(ratio))),
         Scheme::DtAwareAlwaysExp => (base.gamma.powf(ratio), base.gae_lambda.powf(ratio)),
     };
-    HyperParams {
-        batch_size,
-        minibatch_size: batch_size.div_ceil(num_minibatches),
-        num_minibatches,
-        gamma,
-        gae_lambda,
-    }
+    HyperParams { batch_size, minibatch_size: batch_size.div_ceil(num_minibatches), num_minibatches, gamma, gae_lambda }
 }
 
 /// Splits `n` items into `parts` contiguous chunk sizes that differ by at most one
@@ -119,7 +113,8 @@ pub fn even_split(n: usize, parts: usize) -> impl Iterator<Item = usize> {
 mod tests {
     use super::*;
 
-    const REACHER: BaseHyperParams = BaseHyperParams { batch_size: 2000, minibatch_size: 50, gamma: 0.99, gae_lambda: 0.95 };
+    const REACHER: BaseHyperParams =
+        BaseHyperParams { batch_size: 2000, minibatch_size: 50, gamma: 0.99, gae_lambda: 0.95 };
     const DTS: [f64; 6] = [2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
 
     fn close(a: f64, b: f64) -> bool {
@@ -173,7 +168,10 @@ mod tests {
         for dt in DTS {
             let h = scale(&REACHER, 16.0, dt, Scheme::DtAwareFixedGamma);
             let aware = scale(&REACHER, 16.0, dt, Scheme::DtAware);
-            assert_eq!((h.batch_size, h.minibatch_size, h.num_minibatches), (aware.batch_size, aware.minibatch_size, 40));
+            assert_eq!(
+                (h.batch_size, h.minibatch_size, h.num_minibatches),
+                (aware.batch_size, aware.minibatch_size, 40)
+            );
             assert!(close(h.gamma, 0.99) && close(h.gae_lambda, 0.95), "δt {dt}");
         }
         assert_eq!(scale(&REACHER, 16.0, 2.0, Scheme::DtAwareFixedGamma).batch_size, 16000);

@@ -80,8 +80,11 @@ impl FlatPolicy {
     /// or the shape's action size exceeds [`MAX_ACT`].
     pub fn new(shape: PolicyShape, weights: Vec<f32>) -> Option<Self> {
         let layout = shape.layout();
-        (weights.len() == layout.len && shape.act_dim <= MAX_ACT && shape.act_dim > 0)
-            .then_some(Self { shape, weights, layout })
+        (weights.len() == layout.len && shape.act_dim <= MAX_ACT && shape.act_dim > 0).then_some(Self {
+            shape,
+            weights,
+            layout,
+        })
     }
 
     /// The network's shape.

@@ -253,7 +253,8 @@ impl Capacity {
 pub type Ipc = ipc::Service;
 
 /// Rollout service port factory.
-pub type RolloutService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [Transition], RolloutHeader>;
+pub type RolloutService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [Transition], RolloutHeader>;
 /// Weights service port factory.
 pub type WeightsService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], WeightsHeader>;
 /// Event service port factory.

@@ -3,7 +3,6 @@
 use std::io::Write;
 use std::path::Path;
 
-
 pub use common::policy::PolicyCheckpoint as Checkpoint;
 
 /// Writes `bytes` to `path` atomically: a reader sees the old file or the whole new one.
@@ -44,7 +43,14 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("dtppo-ckpt-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("temp dir");
         let p = dir.join("c.json");
-        let c = Checkpoint { task: "reacher".into(), obs_dim: 9, act_dim: 2, version: 3, updates: 2, policy: vec![0.1, -2.5, 1e-7] };
+        let c = Checkpoint {
+            task: "reacher".into(),
+            obs_dim: 9,
+            act_dim: 2,
+            version: 3,
+            updates: 2,
+            policy: vec![0.1, -2.5, 1e-7],
+        };
         write_atomic(&p, &c).expect("write");
         assert_eq!(read(&p).expect("read"), c);
         let names: Vec<_> = std::fs::read_dir(&dir).expect("list").map(|e| e.expect("entry").file_name()).collect();

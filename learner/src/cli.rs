@@ -1,5 +1,6 @@
 //! Command line of the `learner` binary: `run` (train, launching the actors) and
-//! `hparams` (print the resolved hyper-parameters of every scheme).
+//! `hparams` (print the resolved hyper-parameters of every scheme) and `sweep` (a grid of
+//! runs from `configs/experiments/*.toml`, see `crate::sweep`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -26,6 +27,30 @@ enum Cmd {
     Run(RunArgs),
     /// Print b, m, γ, λ at a cycle time under every scheme.
     Hparams(HparamsArgs),
+    /// Run (or resume) a grid of training runs from a spec, aggregate and plot.
+    Sweep(SweepArgs),
+}
+
+#[derive(Debug, Args)]
+struct SweepArgs {
+    /// Sweep spec (configs/experiments/<name>.toml).
+    #[arg(long)]
+    spec: PathBuf,
+    /// Preset of the spec: quick or full (or any preset the spec defines).
+    #[arg(long, default_value = "quick")]
+    preset: String,
+    /// Training runs at a time (each also runs its actors).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// Folder of sweep folders; the sweep writes <out>/<name>-<preset>/.
+    #[arg(long, default_value = "runs/experiments")]
+    out: PathBuf,
+    /// Actor binary handed to every run [default: `actor` beside this binary].
+    #[arg(long)]
+    actor_bin: Option<PathBuf>,
+    /// Print the cells and the time estimate; run nothing.
+    #[arg(long)]
+    dry_run: bool,
 }
 
 /// Config file and per-field overrides (flag names are the config keys).
@@ -203,9 +228,7 @@ struct HparamsArgs {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
     match dispatch(cli) {
@@ -224,6 +247,25 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
             let r = a.config.resolve()?;
             print!("{}", hparams_report(&r, a.json));
             Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Sweep(a) => {
+            let opts = crate::sweep::SweepOptions {
+                spec: a.spec,
+                preset: a.preset,
+                jobs: a.jobs,
+                out: a.out,
+                learner_bin: std::env::current_exe().context("locating the learner binary")?,
+                actor_bin: a.actor_bin,
+                dry_run: a.dry_run,
+            };
+            let r = crate::sweep::run_sweep(&opts)?;
+            Ok(if r.interrupted {
+                ExitCode::from(130)
+            } else if r.failed.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
         }
     }
 }
@@ -364,4 +406,3 @@ pub fn hparams_report(r: &Resolved, json: bool) -> String {
         out
     }
 }
-

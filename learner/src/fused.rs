@@ -157,19 +157,13 @@ pub(crate) fn loss_and_grad(
     let Workspace { policy: ws_p, value: ws_v } = ws;
     let mut policy_side = || policy_step(l, p_pol, mb, clip, g_pol, ws_p);
     let mut value_side = || value_step(&value_at, p_val, mb, vf_coef, g_val, ws_v);
-    let ([pg, kl, cf], v) = if parallel { rayon::join(&mut policy_side, &mut value_side) } else { (policy_side(), value_side()) };
+    let ([pg, kl, cf], v) =
+        if parallel { rayon::join(&mut policy_side, &mut value_side) } else { (policy_side(), value_side()) };
     [pg, v, kl, cf]
 }
 
 /// Policy half: forward, clipped surrogate, backward. Returns `[pg_loss, approx_kl, clipfrac]`.
-fn policy_step(
-    l: &Layout,
-    p: &[f32],
-    mb: MinibatchRows<'_>,
-    clip: f32,
-    g: &mut [f32],
-    ws: &mut MlpBufs,
-) -> [f32; 3] {
+fn policy_step(l: &Layout, p: &[f32], mb: MinibatchRows<'_>, clip: f32, g: &mut [f32], ws: &mut MlpBufs) -> [f32; 3] {
     let (n, a) = (mb.old_logp.len(), l.act_dim);
     let at = l.policy;
     ws.resize(n, a);
@@ -221,14 +215,7 @@ fn policy_step(
 }
 
 /// Value half: forward, `vf_coef ·` MSE, backward. Returns the MSE.
-fn value_step(
-    at: &MlpAt,
-    p: &[f32],
-    mb: MinibatchRows<'_>,
-    vf_coef: f32,
-    g: &mut [f32],
-    ws: &mut MlpBufs,
-) -> f32 {
+fn value_step(at: &MlpAt, p: &[f32], mb: MinibatchRows<'_>, vf_coef: f32, g: &mut [f32], ws: &mut MlpBufs) -> f32 {
     let n = mb.old_logp.len();
     ws.resize(n, 1);
     mlp_forward(at, p, mb.obs, n, ws);
@@ -470,8 +457,9 @@ mod tests {
         let l = Layout::new(11, 2);
         let c = common::policy::PolicyShape { obs_dim: 11, act_dim: 2 }.layout();
         let p = l.policy;
-        assert_eq!([p.w1, p.b1, p.w2, p.b2, p.w3, p.b3, l.log_std, l.policy_len()], [
-            c.w1, c.b1, c.w2, c.b2, c.w3, c.b3, c.log_std, c.len
-        ]);
+        assert_eq!(
+            [p.w1, p.b1, p.w2, p.b2, p.w3, p.b3, l.log_std, l.policy_len()],
+            [c.w1, c.b1, c.w2, c.b2, c.w3, c.b3, c.log_std, c.len]
+        );
     }
 }

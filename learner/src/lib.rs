@@ -5,6 +5,8 @@ pub mod cli;
 mod fused;
 pub mod gae;
 pub mod metrics;
+pub mod plot;
 pub mod ppo;
 pub mod resume;
+pub mod sweep;
 pub mod train;

@@ -126,7 +126,8 @@ impl RunFiles {
             "command": std::env::args().collect::<Vec<_>>(),
         });
         let meta_path = dir.join("meta.json");
-        let meta_bytes = serde_json::to_vec_pretty(&meta).map_err(|e| io("serialise", &meta_path)(std::io::Error::other(e)))?;
+        let meta_bytes =
+            serde_json::to_vec_pretty(&meta).map_err(|e| io("serialise", &meta_path)(std::io::Error::other(e)))?;
         write_bytes_atomic(&meta_path, &meta_bytes).map_err(io("write", &meta_path))?;
         let open = |name: &str, header: &str| -> Result<Mutex<BufWriter<File>>, TrainError> {
             let p = dir.join(name);
@@ -154,7 +155,8 @@ impl RunFiles {
         };
         let resumes = dir.join("resumes.jsonl");
         let line = serde_json::json!({"from_update": update, "git_hash": git_hash(), "command": std::env::args().collect::<Vec<_>>()});
-        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&resumes).map_err(io("open", &resumes))?;
+        let mut f =
+            std::fs::OpenOptions::new().create(true).append(true).open(&resumes).map_err(io("open", &resumes))?;
         writeln!(f, "{line}").map_err(io("write", &resumes))?;
         Ok(RunFiles { metrics: append("metrics.csv")?, audit: append("batches.csv")?, dir })
     }

@@ -521,7 +521,8 @@ impl Ppo {
                 let rows = self.epoch.rows(start, n, o, a);
                 start += n;
                 let (clip, vf) = (self.cfg.clip_coef, self.cfg.vf_coef);
-                let stats = fused::loss_and_grad(&self.layout, &params, rows, clip, vf, &mut grad, &mut self.ws, parallel);
+                let stats =
+                    fused::loss_and_grad(&self.layout, &params, rows, clip, vf, &mut grad, &mut self.ws, parallel);
                 for (s, x) in acc.iter_mut().zip(stats) {
                     *s += x;
                 }
@@ -748,7 +749,16 @@ mod tests {
         // The fused step (what `update` runs) gives the same terms.
         let rows = fused::MinibatchRows { obs: &obs, act: &act, old_logp: &old, adv: &adv, ret: &ret };
         let mut grad = vec![0f32; ppo.layout.len];
-        let f = fused::loss_and_grad(&ppo.layout, &ppo.host_params(), rows, 0.2, 1.0, &mut grad, &mut fused::Workspace::default(), false);
+        let f = fused::loss_and_grad(
+            &ppo.layout,
+            &ppo.host_params(),
+            rows,
+            0.2,
+            1.0,
+            &mut grad,
+            &mut fused::Workspace::default(),
+            false,
+        );
         assert!(close(f[0], r.policy_loss), "fused pg {} vs {}", f[0], r.policy_loss);
         assert!(close(f[1], r.value_loss), "fused v {} vs {}", f[1], r.value_loss);
         assert!(close(f[2], r.approx_kl), "fused kl {} vs {}", f[2], r.approx_kl);
@@ -790,7 +800,16 @@ mod tests {
         let rows = fused::MinibatchRows { obs: &obs, act: &act, old_logp: &old, adv: &adv, ret: &ret };
         for parallel in [false, true] {
             let mut grad = vec![f32::NAN; ppo.layout.len];
-            let f = fused::loss_and_grad(&ppo.layout, &ppo.host_params(), rows, clip, vf, &mut grad, &mut fused::Workspace::default(), parallel);
+            let f = fused::loss_and_grad(
+                &ppo.layout,
+                &ppo.host_params(),
+                rows,
+                clip,
+                vf,
+                &mut grad,
+                &mut fused::Workspace::default(),
+                parallel,
+            );
             for k in 0..4 {
                 assert!((f[k] - s[k]).abs() < 1e-5 * (1.0 + s[k].abs()), "stat {k}: {} vs {}", f[k], s[k]);
             }

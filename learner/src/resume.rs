@@ -92,7 +92,12 @@ fn state_path(run_dir: &Path, update: u64) -> PathBuf {
 }
 
 /// Writes the state (and the policy as safetensors) atomically; keeps the newest `keep`.
-pub fn save(run_dir: &Path, state: &LearnerState, policy: &[(String, Vec<usize>, Vec<f32>)], keep: usize) -> Result<PathBuf, CheckpointError> {
+pub fn save(
+    run_dir: &Path,
+    state: &LearnerState,
+    policy: &[(String, Vec<usize>, Vec<f32>)],
+    keep: usize,
+) -> Result<PathBuf, CheckpointError> {
     let d = dir(run_dir);
     std::fs::create_dir_all(&d).map_err(|source| CheckpointError::Io { path: d.clone(), source })?;
     let env = Envelope { magic: MAGIC.into(), checksum: checksum(state), state: state.clone() };
@@ -101,7 +106,8 @@ pub fn save(run_dir: &Path, state: &LearnerState, policy: &[(String, Vec<usize>,
     write_bytes_atomic(&path, &bytes).map_err(|source| CheckpointError::Io { path: path.clone(), source })?;
     let st = d.join(format!("policy-{:08}.safetensors", state.update));
     let meta = [("update".to_owned(), state.update.to_string()), ("version".to_owned(), state.version.to_string())];
-    write_bytes_atomic(&st, &safetensors(policy, &meta)).map_err(|source| CheckpointError::Io { path: st.clone(), source })?;
+    write_bytes_atomic(&st, &safetensors(policy, &meta))
+        .map_err(|source| CheckpointError::Io { path: st.clone(), source })?;
     // Keep the newest `keep` checkpoints; older ones go.
     let mut updates = list(run_dir);
     updates.sort_unstable();
@@ -132,11 +138,17 @@ pub fn load(path: &Path) -> Result<LearnerState, CheckpointError> {
     let env: Envelope = serde_json::from_slice(&bytes)
         .map_err(|e| CheckpointError::Damaged { path: path.to_owned(), why: format!("unreadable ({e})") })?;
     if env.magic != MAGIC {
-        return Err(CheckpointError::Damaged { path: path.to_owned(), why: format!("format {:?}, expected {MAGIC:?}", env.magic) });
+        return Err(CheckpointError::Damaged {
+            path: path.to_owned(),
+            why: format!("format {:?}, expected {MAGIC:?}", env.magic),
+        });
     }
     let sum = checksum(&env.state);
     if sum != env.checksum {
-        return Err(CheckpointError::Damaged { path: path.to_owned(), why: format!("checksum {sum} does not match the stored {}", env.checksum) });
+        return Err(CheckpointError::Damaged {
+            path: path.to_owned(),
+            why: format!("checksum {sum} does not match the stored {}", env.checksum),
+        });
     }
     Ok(env.state)
 }

@@ -10,8 +10,7 @@ use common::config::Resolved;
 use common::config::Truncation;
 use common::policy::PolicyShape;
 use common::wire::{
-    self, Capacity, Ipc, RolloutHeader, ServiceNames, Transition, WEIGHTS_FLAG_STOP, WIRE_VERSION,
-    WeightsHeader,
+    self, Capacity, Ipc, RolloutHeader, ServiceNames, Transition, WEIGHTS_FLAG_STOP, WIRE_VERSION, WeightsHeader,
 };
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
@@ -137,7 +136,14 @@ struct Slot {
 }
 
 impl Actors {
-    fn spawn(bin: &Path, run_dir: &Path, run_id: &str, n: usize, max_restarts: u64, replay_until: u64) -> Result<Actors, TrainError> {
+    fn spawn(
+        bin: &Path,
+        run_dir: &Path,
+        run_id: &str,
+        n: usize,
+        max_restarts: u64,
+        replay_until: u64,
+    ) -> Result<Actors, TrainError> {
         let mut a = Actors {
             bin: bin.to_owned(),
             run_dir: run_dir.to_owned(),
@@ -194,7 +200,8 @@ impl Actors {
             {
                 slot.child = None;
                 slot.failures += 1;
-                let backoff = Duration::from_millis(200u64 << slot.failures.min(5).saturating_sub(1)).min(Duration::from_secs(5));
+                let backoff =
+                    Duration::from_millis(200u64 << slot.failures.min(5).saturating_sub(1)).min(Duration::from_secs(5));
                 slot.restart_at = Some(Instant::now() + backoff);
                 tracing::warn!("actor {i} exited ({status}); restarting in {backoff:?}");
                 if self.restarts >= self.max_restarts {
@@ -408,11 +415,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         ppo.restore(&st.ppo).map_err(|e| TrainError::Resume(e.to_string()))?;
         version = st.version;
         // The interrupted run may have logged versions past its checkpoint.
-        weights_log::truncate_after(&log_path, st.update)
-            .map_err(|source| TrainError::Io { what: "truncate", path: log_path.clone(), source })?;
+        weights_log::truncate_after(&log_path, st.update).map_err(|source| TrainError::Io {
+            what: "truncate",
+            path: log_path.clone(),
+            source,
+        })?;
     }
-    let mut wlog = WeightsLogWriter::open(&log_path)
-        .map_err(|source| TrainError::Io { what: "open", path: log_path.clone(), source })?;
+    let mut wlog = WeightsLogWriter::open(&log_path).map_err(|source| TrainError::Io {
+        what: "open",
+        path: log_path.clone(),
+        source,
+    })?;
     let mut publish = |ports: &Ports, version: u64, w: &[f32]| -> Result<(), TrainError> {
         wlog.append(version, w).map_err(|source| TrainError::Io { what: "append", path: log_path.clone(), source })?;
         ports.publish(version, w, 0)
@@ -706,9 +719,20 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     ports.publish(version + 1, &ppo.policy_flat(), WEIGHTS_FLAG_STOP)?;
     checkpoint::write_atomic(
         &run_dir.join("checkpoint.json"),
-        &Checkpoint { task: cfg.task.name().to_owned(), obs_dim: r.obs_dim, act_dim: r.act_dim, version, updates: update, policy: ppo.policy_flat() },
+        &Checkpoint {
+            task: cfg.task.name().to_owned(),
+            obs_dim: r.obs_dim,
+            act_dim: r.act_dim,
+            version,
+            updates: update,
+            policy: ppo.policy_flat(),
+        },
     )
-    .map_err(|source| TrainError::Io { what: "write checkpoint", path: run_dir.join("checkpoint.json"), source })?;
+    .map_err(|source| TrainError::Io {
+        what: "write checkpoint",
+        path: run_dir.join("checkpoint.json"),
+        source,
+    })?;
     if let Some(a) = actors.as_mut() {
         a.finish(Duration::from_secs(5));
         // Every process of the run is gone: remove what iceoryx2 keeps per domain.
@@ -719,12 +743,20 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let final_return = if recent_returns.is_empty() {
         f64::NAN
     } else {
-        recent_returns[recent_returns.len().saturating_sub(tail)..].iter().sum::<f64>() / tail.min(recent_returns.len()) as f64
+        recent_returns[recent_returns.len().saturating_sub(tail)..].iter().sum::<f64>()
+            / tail.min(recent_returns.len()) as f64
     };
     if skipped_updates > 0 {
         tracing::warn!("{skipped_updates} updates were skipped for non-finite values");
     }
-    Ok(TrainSummary { run_dir, updates: update, physics_steps, final_return, wall_s: start.elapsed().as_secs_f64(), interrupted })
+    Ok(TrainSummary {
+        run_dir,
+        updates: update,
+        physics_steps,
+        final_return,
+        wall_s: start.elapsed().as_secs_f64(),
+        interrupted,
+    })
 }
 
 /// 1 − Var(returns − values) / Var(returns) (CleanRL's `losses/explained_variance`).

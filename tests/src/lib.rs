@@ -99,7 +99,8 @@ pub struct Csv {
 impl Csv {
     /// Reads `path`.
     pub fn read(path: &Path) -> Csv {
-        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{} should be readable: {e}", path.display()));
+        let text =
+            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{} should be readable: {e}", path.display()));
         let mut lines = text.lines();
         let header = lines.next().unwrap_or_default().split(',').map(str::to_owned).collect();
         let rows = lines.filter(|l| !l.is_empty()).map(|l| l.split(',').map(str::to_owned).collect()).collect();
@@ -108,7 +109,8 @@ impl Csv {
 
     /// Column `name` parsed as f64.
     pub fn col(&self, name: &str) -> Vec<f64> {
-        let i = self.header.iter().position(|h| h == name).unwrap_or_else(|| panic!("column {name} in {:?}", self.header));
+        let i =
+            self.header.iter().position(|h| h == name).unwrap_or_else(|| panic!("column {name} in {:?}", self.header));
         self.rows.iter().map(|r| r[i].parse::<f64>().unwrap_or(f64::NAN)).collect()
     }
 }

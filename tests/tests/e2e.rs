@@ -75,8 +75,16 @@ fn uneven_shares_at_a_small_cycle_time() {
         learner_run(
             &s,
             &[
-                "--cycle-time-ms", "4", "--batch-size", "301", "--minibatch-size", "43", "--actors", "3",
-                "--total-physics-steps", "14448",
+                "--cycle-time-ms",
+                "4",
+                "--batch-size",
+                "301",
+                "--minibatch-size",
+                "43",
+                "--actors",
+                "3",
+                "--total-physics-steps",
+                "14448",
             ],
         ),
         LIMIT,
@@ -256,8 +264,8 @@ fn check_run_allowing_restarts(s: &Scratch, actors: usize) {
 /// metrics.csv without the columns that measure time.
 fn learning_columns(s: &Scratch) -> Vec<Vec<String>> {
     let m = Csv::read(&s.run_dir().join("metrics.csv"));
-    let timed = ["wall_s", "charts/SPS", "time/collect_s", "time/update_s"];
-    let keep: Vec<usize> = (0..m.header.len()).filter(|&i| !timed.contains(&m.header[i].as_str())).collect();
+    let timed = |h: &str| h == "wall_s" || h == "charts/SPS" || h.starts_with("time/");
+    let keep: Vec<usize> = (0..m.header.len()).filter(|&i| !timed(&m.header[i])).collect();
     m.rows.iter().map(|r| keep.iter().map(|&i| r[i].clone()).collect()).collect()
 }
 
@@ -299,14 +307,22 @@ fn malformed_samples_are_rejected_and_counted_without_harm() {
     let publisher = service.publisher_builder().initial_max_slice_len(2000).create().expect("rogue publisher");
     let meta = meta(&s.run_dir());
     let hash = u64::from_str_radix(meta["config_hash"].as_str().expect("hash"), 16).expect("hex");
-    let good = RolloutHeader { wire_version: WIRE_VERSION, config_hash: hash, len: 1000, obs_dim: 9, act_dim: 2, policy_version: 1, ..RolloutHeader::default() };
+    let good = RolloutHeader {
+        wire_version: WIRE_VERSION,
+        config_hash: hash,
+        len: 1000,
+        obs_dim: 9,
+        act_dim: 2,
+        policy_version: 1,
+        ..RolloutHeader::default()
+    };
     let bad_headers = [
-        RolloutHeader { config_hash: hash ^ 1, ..good },          // another run
-        RolloutHeader { actor_id: 7, ..good },                    // no such actor
-        RolloutHeader { len: 5000, ..good },                      // claims more than it holds
-        RolloutHeader { obs_dim: 3, ..good },                     // wrong sizes
-        RolloutHeader { wire_version: 99, ..good },               // unknown layout
-        RolloutHeader { policy_version: 0, ..good },              // stale
+        RolloutHeader { config_hash: hash ^ 1, ..good }, // another run
+        RolloutHeader { actor_id: 7, ..good },           // no such actor
+        RolloutHeader { len: 5000, ..good },             // claims more than it holds
+        RolloutHeader { obs_dim: 3, ..good },            // wrong sizes
+        RolloutHeader { wire_version: 99, ..good },      // unknown layout
+        RolloutHeader { policy_version: 0, ..good },     // stale
     ];
     for h in bad_headers {
         let mut sample = publisher.loan_slice(10).expect("loan");
@@ -366,8 +382,10 @@ fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
     let _ = g.0.wait();
     // The orphaned actors notice that their learner died and exit by themselves.
     for pid in kids {
-        let gone = || !std::path::Path::new(&format!("/proc/{pid}")).exists()
-            || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|st| st.contains(") Z "));
+        let gone = || {
+            !std::path::Path::new(&format!("/proc/{pid}")).exists()
+                || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|st| st.contains(") Z "))
+        };
         while !gone() {
             assert!(start.elapsed() < LIMIT, "actor {pid} outlived its learner");
             std::thread::sleep(Duration::from_millis(20));
@@ -394,14 +412,20 @@ fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
     let out = run_bounded(r, LIMIT);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "resume failed: {err}");
-    assert!(err.contains("damaged") && err.contains(&newest.file_name().expect("name").to_string_lossy().into_owned()), "{err}");
+    assert!(
+        err.contains("damaged") && err.contains(&newest.file_name().expect("name").to_string_lossy().into_owned()),
+        "{err}"
+    );
     assert_eq!(learning_columns(&s), learning_columns(&whole), "the resumed run reproduces the uninterrupted one");
     let ck = |s: &Scratch| common::policy::PolicyCheckpoint::read(&s.run_dir().join("checkpoint.json")).expect("ckpt");
     assert_eq!(ck(&s).policy, ck(&whole).policy, "bit-identical final weights");
     check_run(&s, 2);
     assert_eq!(leftovers(&s.run_id), Vec::<String>::new(), "the killed run's shared memory is gone");
     // The policy is also stored as safetensors with the documented tensor names.
-    let st = std::fs::read_dir(&ckpts).expect("ckpts").flatten().find(|e| e.file_name().to_string_lossy().ends_with(".safetensors"));
+    let st = std::fs::read_dir(&ckpts)
+        .expect("ckpts")
+        .flatten()
+        .find(|e| e.file_name().to_string_lossy().ends_with(".safetensors"));
     let bytes = std::fs::read(st.expect("a safetensors file").path()).expect("read");
     let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("header");

@@ -27,7 +27,8 @@ struct Emulator {
 }
 
 fn port_of(line: &str, key: &str) -> u16 {
-    let field = line.split_whitespace().find_map(|f| f.strip_prefix(key)).unwrap_or_else(|| panic!("{key} in {line:?}"));
+    let field =
+        line.split_whitespace().find_map(|f| f.strip_prefix(key)).unwrap_or_else(|| panic!("{key} in {line:?}"));
     field.rsplit(':').next().and_then(|p| p.parse().ok()).unwrap_or_else(|| panic!("port in {field:?}"))
 }
 
@@ -81,8 +82,19 @@ fn robot_learner(s: &Scratch, updates: usize) -> Command {
     let mut c = learner_run(
         s,
         &[
-            "--task", "ur-reacher-2", "--actors", "1", "--no-actors", "--batch-size", "100", "--minibatch-size", "50",
-            "--set", "episode_s=1.0", "--total-physics-steps", &steps,
+            "--task",
+            "ur-reacher-2",
+            "--actors",
+            "1",
+            "--no-actors",
+            "--batch-size",
+            "100",
+            "--minibatch-size",
+            "50",
+            "--set",
+            "episode_s=1.0",
+            "--total-physics-steps",
+            &steps,
         ],
     );
     c.stdout(Stdio::null());
@@ -264,13 +276,19 @@ fn a_robot_actor_is_refused_by_a_learner_of_another_task() {
     c.stdout(Stdio::null()).stderr(Stdio::null());
     let _learner = spawn(c);
     let mut a = Command::new(ACTOR);
-    a.current_dir(dtppo_tests::repo_root())
-        .arg("robot")
-        .arg("--run-dir")
-        .arg(s.run_dir())
-        .args(["--host", "127.0.0.1", "--rtde-port", "1", "--wait-run-s", "120"]);
+    a.current_dir(dtppo_tests::repo_root()).arg("robot").arg("--run-dir").arg(s.run_dir()).args([
+        "--host",
+        "127.0.0.1",
+        "--rtde-port",
+        "1",
+        "--wait-run-s",
+        "120",
+    ]);
     let out = run_bounded(a, LIMIT);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("trains task `reacher` (obs 9, act 2") && err.contains("`ur-reacher-2` (obs 8, act 2"), "{err}");
+    assert!(
+        err.contains("trains task `reacher` (obs 9, act 2") && err.contains("`ur-reacher-2` (obs 8, act 2"),
+        "{err}"
+    );
 }

@@ -151,10 +151,16 @@ impl RobotConfig {
             return bad("speed_max", self.speed_max.to_string(), "at most the task's 1.0 rad/s");
         }
         if self.int_base > 45 || self.double_base > 40 {
-            return bad("int_base/double_base", format!("{}/{}", self.int_base, self.double_base), "int ≤ 45, double ≤ 40");
+            return bad(
+                "int_base/double_base",
+                format!("{}/{}", self.int_base, self.double_base),
+                "int ≤ 45, double ≤ 40",
+            );
         }
         let b = kinematics::Box3 { low: self.safety_box_low, high: self.safety_box_high };
-        if !b.contains(kinematics::forward(&Q_REF)) || (0..3).any(|i| b.low[i].partial_cmp(&b.high[i]) != Some(std::cmp::Ordering::Less)) {
+        if !b.contains(kinematics::forward(&Q_REF))
+            || (0..3).any(|i| b.low[i].partial_cmp(&b.high[i]) != Some(std::cmp::Ordering::Less))
+        {
             return bad(
                 "safety_box_low/safety_box_high",
                 format!("{:?}..{:?}", b.low, b.high),
@@ -291,7 +297,9 @@ pub enum RobotError {
         source: ClientError,
     },
     /// The connection was lost and did not come back.
-    #[error("lost the robot at {host} ({why}) and could not reconnect within {waited:?}; the arm stops by its watchdog")]
+    #[error(
+        "lost the robot at {host} ({why}) and could not reconnect within {waited:?}; the arm stops by its watchdog"
+    )]
     RobotLost {
         /// Host.
         host: String,
@@ -317,7 +325,9 @@ pub enum RobotError {
     #[error("the protective stop could not be unlocked from the dashboard: {0}")]
     Unlock(String),
     /// The control program did not run.
-    #[error("the control program did not start within {0:?}: is the robot powered, brakes released and in remote control?")]
+    #[error(
+        "the control program did not start within {0:?}: is the robot powered, brakes released and in remote control?"
+    )]
     ProgramNotRunning(Duration),
     /// Writing the episode log failed.
     #[error("write {path}: {source}")]
@@ -640,7 +650,8 @@ pub fn run_robot(args: &RobotArgs) -> Result<RobotExit, RobotError> {
         return Ok(RobotExit::Interrupted);
     }
     let shape = PolicyShape { obs_dim: OBS_DIM, act_dim: ACT_DIM };
-    let policy = FlatPolicy::new(shape, vec![0.0; shape.flat_len()]).ok_or_else(|| RobotError::Mismatch("policy shape".into()))?;
+    let policy = FlatPolicy::new(shape, vec![0.0; shape.flat_len()])
+        .ok_or_else(|| RobotError::Mismatch("policy shape".into()))?;
     let seed = actor_seed(r.config.seed, args.actor_id);
     let mut noise = ChaCha8Rng::seed_from_u64(seed);
     noise.set_stream(1);
@@ -757,7 +768,11 @@ impl Session {
             }
             if h.version > self.version {
                 if !self.sampler.policy_mut().set_weights(sample.payload()) {
-                    return Err(RobotError::Mismatch(format!("{} weights, expected {}", sample.payload().len(), PolicyShape { obs_dim: OBS_DIM, act_dim: ACT_DIM }.flat_len())));
+                    return Err(RobotError::Mismatch(format!(
+                        "{} weights, expected {}",
+                        sample.payload().len(),
+                        PolicyShape { obs_dim: OBS_DIM, act_dim: ACT_DIM }.flat_len()
+                    )));
                 }
                 found = Weights::New(h.version);
             }
@@ -771,7 +786,11 @@ impl Session {
     /// Runs the reset motion to the end and, when `need_weights`, until weights newer
     /// than the last share's have arrived. Re-sends the command every robot cycle and
     /// recovers protective stops and lost connections on the way.
-    fn reset_and_wait_weights(&mut self, reset: &mut Reset, need_weights: bool) -> Result<Option<RobotExit>, RobotError> {
+    fn reset_and_wait_weights(
+        &mut self,
+        reset: &mut Reset,
+        need_weights: bool,
+    ) -> Result<Option<RobotExit>, RobotError> {
         let mut have_weights = !need_weights;
         let waited = Instant::now();
         self.pacer.restart();
@@ -846,7 +865,14 @@ impl Session {
                     // Wait for RTDE to report the normal safety mode.
                     let until = Instant::now() + Duration::from_secs(3);
                     while Instant::now() < until {
-                        if self.robot.rtde.latest().ok().flatten().is_some_and(|s| s.safety_mode != client::SAFETY_PROTECTIVE_STOP) {
+                        if self
+                            .robot
+                            .rtde
+                            .latest()
+                            .ok()
+                            .flatten()
+                            .is_some_and(|s| s.safety_mode != client::SAFETY_PROTECTIVE_STOP)
+                        {
                             tracing::info!("protective stop unlocked");
                             return Ok(());
                         }
@@ -943,7 +969,8 @@ impl Session {
                 let look = cycle_s + state.received.elapsed().as_secs_f64();
                 let (qd, c) = env::safe_velocity(&state.q, &state.qd, action, &lim, look);
                 corrections += u64::from(c.by_box || c.by_joint);
-                let cmd = Command { mode: Mode::Speed, joints: qd, acc: lim.acc, move_id: self.robot.move_id, move_s: 0.0 };
+                let cmd =
+                    Command { mode: Mode::Speed, joints: qd, acc: lim.acc, move_id: self.robot.move_id, move_s: 0.0 };
                 if let Err(f) = self.robot.command(&cmd) {
                     fault = Some(f);
                     break;
@@ -1049,7 +1076,10 @@ mod tests {
     #[test]
     fn the_preset_resolves_to_the_paper_values_at_40_and_10_ms() {
         let r = resolved("ur-reacher-2");
-        assert_eq!((r.action_repeat, r.episode_physics_steps, r.hp.batch_size, r.hp.minibatch_size), (4, 400, 2000, 50));
+        assert_eq!(
+            (r.action_repeat, r.episode_physics_steps, r.hp.batch_size, r.hp.minibatch_size),
+            (4, 400, 2000, 50)
+        );
         assert!((r.hp.gamma - 0.99).abs() < 1e-12 && (r.hp.gae_lambda - 0.95).abs() < 1e-12);
         let text = include_str!("../../../configs/ur_reacher_2.toml");
         let mut o = Overrides::default();
@@ -1063,7 +1093,10 @@ mod tests {
         let robot = RobotConfig { host: "robot".into(), ..RobotConfig::default() };
         assert!(check_task(&resolved("ur-reacher-2"), Path::new("runs/x"), &robot).is_ok());
         let e = check_task(&resolved("reacher"), Path::new("runs/x"), &robot).expect_err("refused").to_string();
-        assert!(e.contains("`reacher`") && e.contains("obs 9") && e.contains("ur-reacher-2") && e.contains("obs 8"), "{e}");
+        assert!(
+            e.contains("`reacher`") && e.contains("obs 9") && e.contains("ur-reacher-2") && e.contains("obs 8"),
+            "{e}"
+        );
         let slow = RobotConfig { robot_cycle_ms: 8.0, ..robot };
         let e = check_task(&resolved("ur-reacher-2"), Path::new("runs/x"), &slow).expect_err("refused").to_string();
         assert!(e.contains("10 ms") && e.contains("8 ms"), "{e}");

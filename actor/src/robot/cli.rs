@@ -88,7 +88,8 @@ pub struct RobotCli {
 
 /// Parses `x,y,z`.
 fn parse_xyz(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s.split(',').map(|p| p.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
+    let v: Vec<f64> =
+        s.split(',').map(|p| p.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
     <[f64; 3]>::try_from(v).map_err(|v| format!("{s:?}: {} numbers; allowed: exactly 3 (x,y,z)", v.len()))
 }
 
@@ -102,7 +103,8 @@ fn newest_run(runs_dir: &Path) -> anyhow::Result<PathBuf> {
             best = Some((m, p));
         }
     }
-    best.map(|(_, p)| p).with_context(|| format!("no run folder under {}; start the learner or pass --run-dir", runs_dir.display()))
+    best.map(|(_, p)| p)
+        .with_context(|| format!("no run folder under {}; start the learner or pass --run-dir", runs_dir.display()))
 }
 
 impl RobotCli {
@@ -111,14 +113,25 @@ impl RobotCli {
         let mut c = match &self.robot_config {
             Some(p) => {
                 let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-                toml::from_str::<RobotConfig>(&text).map_err(|e| anyhow::anyhow!("invalid robot config {}: {e}", p.display()))?
+                toml::from_str::<RobotConfig>(&text)
+                    .map_err(|e| anyhow::anyhow!("invalid robot config {}: {e}", p.display()))?
             }
             None => RobotConfig::default(),
         };
         macro_rules! set {
             ($($f:ident),*) => { $( if let Some(v) = self.$f.clone() { c.$f = v; } )* };
         }
-        set!(host, rtde_port, script_port, dashboard_port, rtde_frequency_hz, reset_s, watchdog_s, max_pstops, pstop_period_s);
+        set!(
+            host,
+            rtde_port,
+            script_port,
+            dashboard_port,
+            rtde_frequency_hz,
+            reset_s,
+            watchdog_s,
+            max_pstops,
+            pstop_period_s
+        );
         set!(pstop_unlock_wait_s, reconnect_s, int_base, double_base, safety_box_low, safety_box_high);
         c.validate()?;
         Ok(c)
@@ -133,7 +146,11 @@ impl RobotCli {
         };
         let run_id = match &self.run_id {
             Some(id) => id.clone(),
-            None => run_dir.file_name().and_then(|n| n.to_str()).context("run folder has no name; pass --run-id")?.to_owned(),
+            None => run_dir
+                .file_name()
+                .and_then(|n| n.to_str())
+                .context("run folder has no name; pass --run-id")?
+                .to_owned(),
         };
         let args = RobotArgs {
             run_dir,
@@ -206,7 +223,10 @@ pub fn emulator_main() -> ExitCode {
     match Emulator::start(cfg) {
         Ok(e) => {
             // One machine-readable line so scripts and tests can find the ports.
-            println!("ur5-emulator rtde={} script={} dashboard={} rate_hz={rate}", e.rtde_addr, e.script_addr, e.dashboard_addr);
+            println!(
+                "ur5-emulator rtde={} script={} dashboard={} rate_hz={rate}",
+                e.rtde_addr, e.script_addr, e.dashboard_addr
+            );
             let _ = std::io::Write::flush(&mut std::io::stdout());
             e.serve_forever();
             ExitCode::SUCCESS

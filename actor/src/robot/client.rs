@@ -60,7 +60,9 @@ pub enum ClientError {
     #[error("RTDE variable `{0}` is not available on this controller (NOT_FOUND)")]
     NotFound(String),
     /// Another client already writes an input.
-    #[error("RTDE input `{0}` is used by another client (IN_USE); stop it or choose other registers with --int-base/--double-base")]
+    #[error(
+        "RTDE input `{0}` is used by another client (IN_USE); stop it or choose other registers with --int-base/--double-base"
+    )]
     InUse(String),
     /// No reply or no data in time.
     #[error("no {what} from the controller within {waited:?}")]
@@ -220,7 +222,9 @@ fn send(s: &mut TcpStream, req: &Request, what: &'static str) -> Result<(), Clie
 fn expect(s: &mut TcpStream, kind: u8, what: &'static str) -> Result<Reply, ClientError> {
     loop {
         let bytes = rtde::read_package(s).map_err(|e| match e {
-            ReadError::Io(source) if matches!(source.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+            ReadError::Io(source)
+                if matches!(source.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) =>
+            {
                 ClientError::Timeout { what, waited: s.read_timeout().ok().flatten().unwrap_or_default() }
             }
             ReadError::Io(source) => ClientError::Io { what, source },
@@ -272,7 +276,9 @@ impl RtdeClient {
         let mut s = connect("RTDE", &ep.host, ep.rtde_port, ep.timeout)?;
         s.set_read_timeout(Some(ep.timeout)).map_err(|source| ClientError::Io { what: "RTDE socket", source })?;
         send(&mut s, &Request::ProtocolVersion(rtde::PROTOCOL_VERSION), "protocol version")?;
-        if expect(&mut s, rtde::kind::PROTOCOL_VERSION, "protocol version")? != (Reply::ProtocolVersion { accepted: true }) {
+        if expect(&mut s, rtde::kind::PROTOCOL_VERSION, "protocol version")?
+            != (Reply::ProtocolVersion { accepted: true })
+        {
             return Err(ClientError::Refused { what: "RTDE protocol version 2", detail: "not supported".into() });
         }
         send(&mut s, &Request::ControllerVersion, "controller version")?;
@@ -343,7 +349,12 @@ impl RtdeClient {
             if now >= deadline {
                 return Err(ClientError::Timeout { what: "robot state", waited: timeout });
             }
-            l = self.shared.cv.wait_timeout(l, deadline - now).map_err(|_| ClientError::Closed("reader panicked".into()))?.0;
+            l = self
+                .shared
+                .cv
+                .wait_timeout(l, deadline - now)
+                .map_err(|_| ClientError::Closed("reader panicked".into()))?
+                .0;
         }
     }
 
@@ -446,7 +457,9 @@ impl Dashboard {
 
     /// Sends one command and returns the reply line.
     pub fn command(&mut self, cmd: &str) -> Result<String, ClientError> {
-        self.writer.write_all(format!("{cmd}\n").as_bytes()).map_err(|source| ClientError::Io { what: "dashboard command", source })?;
+        self.writer
+            .write_all(format!("{cmd}\n").as_bytes())
+            .map_err(|source| ClientError::Io { what: "dashboard command", source })?;
         self.line()
     }
 

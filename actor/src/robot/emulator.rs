@@ -210,7 +210,11 @@ impl Emulator {
     /// Binds the three ports and starts the controller.
     pub fn start(cfg: EmulatorConfig) -> Result<Emulator, EmulatorError> {
         if cfg.rate_hz != 125 && cfg.rate_hz != 500 {
-            return Err(EmulatorError::Invalid { field: "rate_hz", value: cfg.rate_hz.to_string(), allowed: "125 or 500" });
+            return Err(EmulatorError::Invalid {
+                field: "rate_hz",
+                value: cfg.rate_hz.to_string(),
+                allowed: "125 or 500",
+            });
         }
         let rtde_l = bind("RTDE", &cfg.host, cfg.rtde_port)?;
         let script_l = bind("URScript", &cfg.host, cfg.script_port)?;
@@ -294,7 +298,8 @@ fn accept(sh: &Arc<Shared>, l: &TcpListener, session: fn(&Arc<Shared>, TcpStream
                 let id = sh.next_client.fetch_add(1, Ordering::SeqCst);
                 let sh2 = Arc::clone(sh);
                 // Sessions end with their socket or when the emulator stops.
-                let _ = std::thread::Builder::new().name(format!("ur5-session-{id}")).spawn(move || session(&sh2, s, id));
+                let _ =
+                    std::thread::Builder::new().name(format!("ur5-session-{id}")).spawn(move || session(&sh2, s, id));
             }
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(Duration::from_millis(5)),
             Err(e) => {
@@ -498,7 +503,8 @@ fn rtde_session(sh: &Arc<Shared>, s: TcpStream, id: usize) {
     let write_lock = Arc::new(Mutex::new(()));
     // The streaming half: one package per output period, right after a controller tick.
     let streamer = {
-        let (sh, session, done, write_lock) = (Arc::clone(sh), Arc::clone(&session), Arc::clone(&done), Arc::clone(&write_lock));
+        let (sh, session, done, write_lock) =
+            (Arc::clone(sh), Arc::clone(&session), Arc::clone(&done), Arc::clone(&write_lock));
         let Ok(mut out) = s.try_clone() else { return };
         std::thread::Builder::new().name(format!("ur5-stream-{id}")).spawn(move || {
             let mut last_sent = f64::NEG_INFINITY;
@@ -509,7 +515,8 @@ fn rtde_session(sh: &Arc<Shared>, s: TcpStream, id: usize) {
                 };
                 let bytes = {
                     let w = lock(&sh);
-                    let w = sh.tick.wait_timeout(w, Duration::from_millis(100)).map_or_else(|e| e.into_inner().0, |r| r.0);
+                    let w =
+                        sh.tick.wait_timeout(w, Duration::from_millis(100)).map_or_else(|e| e.into_inner().0, |r| r.0);
                     let period = 1.0 / frequency.clamp(1e-3, f64::from(sh.cfg.rate_hz));
                     // Half a tick of slack absorbs the float sum in `time`.
                     let Some(recipe) = recipe.filter(|_| started) else { continue };
@@ -537,7 +544,11 @@ fn rtde_session(sh: &Arc<Shared>, s: TcpStream, id: usize) {
             Err(rtde::ReadError::Io(_)) => break,
             Err(rtde::ReadError::Rtde(e)) => {
                 // A real controller drops a client that sends garbage; say why first.
-                let msg = TextMessage { message: format!("bad package: {e}"), source: "ur5-emulator".into(), level: TextMessage::ERROR };
+                let msg = TextMessage {
+                    message: format!("bad package: {e}"),
+                    source: "ur5-emulator".into(),
+                    level: TextMessage::ERROR,
+                };
                 if let Ok(b) = Reply::Text(msg).encode() {
                     let _ = writer.write_all(&b);
                 }
@@ -578,8 +589,10 @@ fn handle_request(sh: &Shared, session: &Mutex<RtdeSession>, id: usize, req: Req
         }
         Request::SetupOutputs { frequency, names } => {
             let w = lock(sh);
-            let slots: Vec<Slot> =
-                names.iter().map(|n| output_value(&w, n).map_or(Slot::NotFound, |v| Slot::Type(v.field_type()))).collect();
+            let slots: Vec<Slot> = names
+                .iter()
+                .map(|n| output_value(&w, n).map_or(Slot::NotFound, |v| Slot::Type(v.field_type())))
+                .collect();
             let ok = slots.iter().all(|s| matches!(s, Slot::Type(_))) && frequency > 0.0;
             ss.out_names = names;
             ss.frequency = frequency;
@@ -668,16 +681,29 @@ fn script_session(sh: &Arc<Shared>, mut s: TcpStream, _id: usize) {
         let ib = p.int_base as usize;
         let done_move = w.int_in[ib + 2];
         w.int_out[ib + 1] = done_move;
-        w.program = Some(Program { p, last_seq: w.int_in[ib + 1], stale_s: 0.0, braking: false, done_move, moving: None, watchdog_tripped: false });
+        w.program = Some(Program {
+            p,
+            last_seq: w.int_in[ib + 1],
+            stale_s: 0.0,
+            braking: false,
+            done_move,
+            moving: None,
+            watchdog_tripped: false,
+        });
         w.stop_acc = p.stop_acc;
         w.stats.programs_started += 1;
         tracing::info!("control program started (watchdog {} s)", p.watchdog_s);
-    } else if let Some(acc) = text.trim().strip_prefix("stopj(").and_then(|r| r.strip_suffix(')')).and_then(|a| a.parse::<f64>().ok()) {
+    } else if let Some(acc) =
+        text.trim().strip_prefix("stopj(").and_then(|r| r.strip_suffix(')')).and_then(|a| a.parse::<f64>().ok())
+    {
         w.program = None;
         w.stop_acc = acc.abs().max(0.1);
         tracing::info!("stopj({acc}): program stopped");
     } else {
-        tracing::warn!("unsupported script ignored ({} bytes); the emulator runs only the dtppo control program", text.len());
+        tracing::warn!(
+            "unsupported script ignored ({} bytes); the emulator runs only the dtppo control program",
+            text.len()
+        );
     }
 }
 

@@ -107,7 +107,13 @@ pub struct Corrected {
 /// (`correction_inset_m` inside), solve the inverse kinematics and move the actuated
 /// joints toward it at `correction_speed`. A joint whose resting angle would pass its
 /// limit is driven back inside at `correction_speed`.
-pub fn safe_velocity(q: &Joints, qd: &Joints, action: [f32; 2], lim: &Limits, lookahead_s: f64) -> ([f64; 6], Corrected) {
+pub fn safe_velocity(
+    q: &Joints,
+    qd: &Joints,
+    action: [f32; 2],
+    lim: &Limits,
+    lookahead_s: f64,
+) -> ([f64; 6], Corrected) {
     let mut cmd = [0.0; 6];
     for (c, &j) in ACTUATED.iter().enumerate() {
         cmd[j] = f64::from(action[c]) * lim.speed_max;

@@ -119,7 +119,10 @@ mod tests {
     #[test]
     fn reset_pose_is_inside_both_boxes() {
         let p = forward(&Q_REF);
-        assert!((p[0] - 0.10405).abs() < 1e-4 && (p[1] + 0.01940).abs() < 1e-4 && (p[2] - 0.76998).abs() < 1e-4, "{p:?}");
+        assert!(
+            (p[0] - 0.10405).abs() < 1e-4 && (p[1] + 0.01940).abs() < 1e-4 && (p[2] - 0.76998).abs() < 1e-4,
+            "{p:?}"
+        );
         assert!(TARGET_BOX.contains(p) && SAFETY_BOX.contains(p));
     }
 

@@ -99,7 +99,12 @@ impl Timings {
     pub fn take(&mut self) -> Summary {
         let mut v = std::mem::take(&mut self.ms);
         v.sort_by(f64::total_cmp);
-        Summary { n: v.len(), p50_ms: percentile(&v, 0.5), p99_ms: percentile(&v, 0.99), max_ms: v.last().copied().unwrap_or(f64::NAN) }
+        Summary {
+            n: v.len(),
+            p50_ms: percentile(&v, 0.5),
+            p99_ms: percentile(&v, 0.99),
+            max_ms: v.last().copied().unwrap_or(f64::NAN),
+        }
     }
 }
 

@@ -38,7 +38,8 @@ pub mod kind {
     /// Pause streaming.
     pub const PAUSE: u8 = b'P';
     /// Every known type byte.
-    pub const ALL: [u8; 8] = [PROTOCOL_VERSION, CONTROLLER_VERSION, TEXT, DATA, SETUP_OUTPUTS, SETUP_INPUTS, START, PAUSE];
+    pub const ALL: [u8; 8] =
+        [PROTOCOL_VERSION, CONTROLLER_VERSION, TEXT, DATA, SETUP_OUTPUTS, SETUP_INPUTS, START, PAUSE];
 }
 
 /// Why bytes could not be decoded or a package could not be encoded.
@@ -55,7 +56,9 @@ pub enum RtdeError {
         got: usize,
     },
     /// The header's size field disagrees with the bytes of the package.
-    #[error("size field says {declared} bytes but the package has {actual}; allowed: {HEADER_LEN}..={MAX_PACKAGE_LEN} and equal")]
+    #[error(
+        "size field says {declared} bytes but the package has {actual}; allowed: {HEADER_LEN}..={MAX_PACKAGE_LEN} and equal"
+    )]
     SizeMismatch {
         /// Value of the size field.
         declared: usize,
@@ -74,7 +77,9 @@ pub enum RtdeError {
         extra: usize,
     },
     /// A field type name the protocol does not define.
-    #[error("unknown field type `{0}`; allowed: BOOL, UINT8, UINT32, UINT64, INT32, DOUBLE, VECTOR3D, VECTOR6D, VECTOR6INT32, VECTOR6UINT32")]
+    #[error(
+        "unknown field type `{0}`; allowed: BOOL, UINT8, UINT32, UINT64, INT32, DOUBLE, VECTOR3D, VECTOR6D, VECTOR6INT32, VECTOR6UINT32"
+    )]
     UnknownFieldType(String),
     /// Text that is not UTF-8 (the protocol's strings are ASCII).
     #[error("{what} is not valid UTF-8")]
@@ -984,7 +989,10 @@ mod tests {
         assert!(matches!(r.decode(&short), Err(RtdeError::Short { what: "INT32", .. })));
         let long = DataPackage { recipe_id: 1, fields: vec![0; 53] };
         assert!(matches!(r.decode(&long), Err(RtdeError::Trailing { extra: 1, .. })));
-        assert!(matches!(r.decode(&DataPackage { recipe_id: 2, fields: vec![0; 52] }), Err(RtdeError::RecipeId { .. })));
+        assert!(matches!(
+            r.decode(&DataPackage { recipe_id: 2, fields: vec![0; 52] }),
+            Err(RtdeError::RecipeId { .. })
+        ));
         // Oversize text: a length byte past the end, and text too long to encode.
         assert!(matches!(Reply::decode(&[0, 6, b'M', 200, b'a', b'b']), Err(RtdeError::Short { .. })));
         let long_text = TextMessage { message: "x".repeat(256), source: String::new(), level: 3 };

@@ -71,7 +71,8 @@ impl ScriptParams {
     pub fn program(&self) -> String {
         let i = self.int_base;
         let d = self.double_base;
-        let joints = |_: ()| (0..6).map(|k| format!("read_input_float_register({})", d + k)).collect::<Vec<_>>().join(", ");
+        let joints =
+            |_: ()| (0..6).map(|k| format!("read_input_float_register({})", d + k)).collect::<Vec<_>>().join(", ");
         format!(
             "{MARKER}
 def dtppo_control():
@@ -125,7 +126,8 @@ dtppo_control()
         if lines.next()?.trim() != MARKER {
             return None;
         }
-        let mut p = ScriptParams { watchdog_s: f64::NAN, stop_acc: f64::NAN, int_base: u32::MAX, double_base: u32::MAX };
+        let mut p =
+            ScriptParams { watchdog_s: f64::NAN, stop_acc: f64::NAN, int_base: u32::MAX, double_base: u32::MAX };
         for l in lines {
             let Some((k, v)) = l.trim().split_once(" = ") else { continue };
             match k {

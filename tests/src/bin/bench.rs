@@ -61,9 +61,17 @@ fn transport_publisher(tag: &str, len: usize, reps: usize) {
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
         .create()
         .expect("publisher");
-    let ack = node.service_builder(&ServiceName::new(&format!("{tag}/ack")).expect("name")).event().open_or_create().expect("ack");
+    let ack = node
+        .service_builder(&ServiceName::new(&format!("{tag}/ack")).expect("name"))
+        .event()
+        .open_or_create()
+        .expect("ack");
     let ack_listener = ack.listener_builder().create().expect("ack listener");
-    let ready = node.service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name")).event().open_or_create().expect("ready");
+    let ready = node
+        .service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name"))
+        .event()
+        .open_or_create()
+        .expect("ready");
     let ready_notifier = ready.notifier_builder().create().expect("ready notifier");
     // The parent created its subscriber and listeners before starting this child.
     std::thread::sleep(Duration::from_millis(50));
@@ -106,9 +114,17 @@ fn bench_transport(self_exe: &Path, reps: usize) -> Value {
             .open_or_create()
             .expect("bench service");
         let sub = svc.subscriber_builder().create().expect("subscriber");
-        let ack = node.service_builder(&ServiceName::new(&format!("{tag}/ack")).expect("name")).event().open_or_create().expect("ack");
+        let ack = node
+            .service_builder(&ServiceName::new(&format!("{tag}/ack")).expect("name"))
+            .event()
+            .open_or_create()
+            .expect("ack");
         let ack_notifier = ack.notifier_builder().create().expect("ack notifier");
-        let ready = node.service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name")).event().open_or_create().expect("ready");
+        let ready = node
+            .service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name"))
+            .event()
+            .open_or_create()
+            .expect("ready");
         let ready_listener = ready.listener_builder().create().expect("ready listener");
         let mut child = Command::new(self_exe)
             .args(["--role", "transport-pub", "--tag", &tag, "--len", &len.to_string(), "--reps", &reps.to_string()])
@@ -167,9 +183,18 @@ fn weights_subscriber(tag: &str, id: usize, reps: usize, len: usize) {
         .open_or_create()
         .expect("weights service");
     let sub = svc.subscriber_builder().create().expect("sub");
-    let ready = node.service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name")).event().max_listeners(8).open_or_create().expect("ready");
+    let ready = node
+        .service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name"))
+        .event()
+        .max_listeners(8)
+        .open_or_create()
+        .expect("ready");
     let listener = ready.listener_builder().create().expect("listener");
-    let ack = node.service_builder(&ServiceName::new(&format!("{tag}/ack{id}")).expect("name")).publish_subscribe::<BenchHeader>().open_or_create().expect("ack");
+    let ack = node
+        .service_builder(&ServiceName::new(&format!("{tag}/ack{id}")).expect("name"))
+        .publish_subscribe::<BenchHeader>()
+        .open_or_create()
+        .expect("ack");
     let ack_pub = ack.publisher_builder().create().expect("ack pub");
     let shape = PolicyShape { obs_dim: 9, act_dim: 2 };
     let mut policy = FlatPolicy::new(shape, vec![0.0; len]).expect("shape");
@@ -203,7 +228,12 @@ fn bench_broadcast(self_exe: &Path, reps: usize) -> Value {
             .open_or_create()
             .expect("weights service");
         let publisher = svc.publisher_builder().initial_max_slice_len(len).create().expect("pub");
-        let ready = node.service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name")).event().max_listeners(8).open_or_create().expect("ready");
+        let ready = node
+            .service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name"))
+            .event()
+            .max_listeners(8)
+            .open_or_create()
+            .expect("ready");
         let notifier = ready.notifier_builder().create().expect("notifier");
         let acks: Vec<_> = (0..n)
             .map(|i| {
@@ -219,7 +249,18 @@ fn bench_broadcast(self_exe: &Path, reps: usize) -> Value {
         let children: Vec<_> = (0..n)
             .map(|i| {
                 Command::new(self_exe)
-                    .args(["--role", "weights-sub", "--tag", &tag, "--id", &i.to_string(), "--reps", &(reps + 1).to_string(), "--len", &len.to_string()])
+                    .args([
+                        "--role",
+                        "weights-sub",
+                        "--tag",
+                        &tag,
+                        "--id",
+                        &i.to_string(),
+                        "--reps",
+                        &(reps + 1).to_string(),
+                        "--len",
+                        &len.to_string(),
+                    ])
                     .stdout(Stdio::null())
                     .spawn()
                     .expect("child")
@@ -291,7 +332,9 @@ fn stage_binary(bin: &Path, args: &[&str]) -> Value {
         return json!({"missing": bin.display().to_string()});
     }
     match Command::new(bin).args(args).stderr(Stdio::inherit()).output() {
-        Ok(o) if o.status.success() => serde_json::from_slice(&o.stdout).unwrap_or_else(|e| json!({"unparsable": e.to_string()})),
+        Ok(o) if o.status.success() => {
+            serde_json::from_slice(&o.stdout).unwrap_or_else(|e| json!({"unparsable": e.to_string()}))
+        }
         Ok(o) => json!({"failed": o.status.to_string()}),
         Err(e) => json!({"failed": e.to_string()}),
     }
@@ -325,15 +368,20 @@ fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
                     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
                     let col = |name: &str| header.iter().position(|h| *h == name);
                     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-                    if let (Some(last), Some(ps), Some(ws), Some(us)) = (rows.last(), col("physics_steps"), col("wall_s"), col("time/update_s")) {
+                    if let (Some(last), Some(ps), Some(ws), Some(us)) =
+                        (rows.last(), col("physics_steps"), col("wall_s"), col("time/update_s"))
+                    {
                         let p: f64 = last[ps].parse().unwrap_or(f64::NAN);
                         let w: f64 = last[ws].parse().unwrap_or(f64::NAN);
                         sps.push(p / w);
                         let mut u: Vec<f64> = rows.iter().filter_map(|r| r[us].parse().ok()).collect();
                         upd.push(stats(&mut u)["median"].as_f64().unwrap_or(f64::NAN));
-                        for (k, name) in ["time/collect_s", "time/assemble_s", "time/epochs_s", "time/publish_s"].iter().enumerate() {
+                        for (k, name) in
+                            ["time/collect_s", "time/assemble_s", "time/epochs_s", "time/publish_s"].iter().enumerate()
+                        {
                             if let Some(c) = col(name) {
-                                let mut v: Vec<f64> = rows.iter().filter_map(|r| r.get(c).and_then(|x| x.parse().ok())).collect();
+                                let mut v: Vec<f64> =
+                                    rows.iter().filter_map(|r| r.get(c).and_then(|x| x.parse().ok())).collect();
                                 phases[k].push(stats(&mut v)["median"].as_f64().unwrap_or(f64::NAN));
                             }
                         }
@@ -358,7 +406,20 @@ fn full_run(bin_dir: &Path, root: &Path) -> Value {
     let t = Instant::now();
     let out = Command::new(bin_dir.join("learner"))
         .current_dir(root)
-        .args(["run", "--quiet", "--cycle-time-ms", "16", "--actors", "2", "--total-physics-steps", "10000000", "--seed", "1", "--run-id", &run_id])
+        .args([
+            "run",
+            "--quiet",
+            "--cycle-time-ms",
+            "16",
+            "--actors",
+            "2",
+            "--total-physics-steps",
+            "10000000",
+            "--seed",
+            "1",
+            "--run-id",
+            &run_id,
+        ])
         .arg("--runs-dir")
         .arg(&runs_dir)
         .stderr(Stdio::null())
@@ -382,7 +443,9 @@ fn git_hash(root: &Path) -> String {
 fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|t| t.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned()))
+        .and_then(|t| {
+            t.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
+        })
         .unwrap_or_else(|| "unknown".into())
 }
 
@@ -398,7 +461,9 @@ fn main() {
         let len: usize = arg(&args, "--len").and_then(|s| s.parse().ok()).expect("--len");
         match role.as_str() {
             "transport-pub" => transport_publisher(&tag, len, reps),
-            "weights-sub" => weights_subscriber(&tag, arg(&args, "--id").and_then(|s| s.parse().ok()).unwrap_or(0), reps, len),
+            "weights-sub" => {
+                weights_subscriber(&tag, arg(&args, "--id").and_then(|s| s.parse().ok()).unwrap_or(0), reps, len)
+            }
             other => panic!("unknown role {other}"),
         }
         return;
@@ -485,9 +550,17 @@ fn markdown(r: &Value) -> String {
     s += "## Environments\n\n```json\n";
     s += &serde_json::to_string_pretty(&r["env"]).unwrap_or_default();
     s += "\n```\n\n## Actor inference\n\n";
-    s += &format!("{}: {} ns per agent step\n\n", r["inference"]["what"].as_str().unwrap_or(""), spread(&r["inference"]["ns_per_step"]));
+    s += &format!(
+        "{}: {} ns per agent step\n\n",
+        r["inference"]["what"].as_str().unwrap_or(""),
+        spread(&r["inference"]["ns_per_step"])
+    );
     s += "## Rollout transport\n\n";
-    s += &format!("{}. Copies per transition: {}.\n\n", r["transport"]["what"].as_str().unwrap_or(""), r["transport"]["copies_per_transition"].as_str().unwrap_or(""));
+    s += &format!(
+        "{}. Copies per transition: {}.\n\n",
+        r["transport"]["what"].as_str().unwrap_or(""),
+        r["transport"]["copies_per_transition"].as_str().unwrap_or("")
+    );
     s += "| δt (ms) | transitions | bytes | latency µs | MB/s at median |\n|---|---|---|---|---|\n";
     for row in r["transport"]["rows"].as_array().into_iter().flatten() {
         s += &format!(
@@ -532,12 +605,17 @@ fn markdown(r: &Value) -> String {
             ms(&c["publish"]["median"])
         );
     }
-    s += &format!("\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}\n", match r["full_run"]["wall_s"].as_f64() {
-        Some(w) => format!("{w:.1} s wall"),
-        None => "not run (quick preset)".into(),
-    });
+    s += &format!(
+        "\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}\n",
+        match r["full_run"]["wall_s"].as_f64() {
+            Some(w) => format!("{w:.1} s wall"),
+            None => "not run (quick preset)".into(),
+        }
+    );
     for notes in ["docs/learner-profile.md", "docs/profile-notes.md"] {
-        if let Ok(text) = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap_or(Path::new(".")).join(notes)) {
+        if let Ok(text) = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap_or(Path::new(".")).join(notes),
+        ) {
             s += &format!("\n---\n\n_From `{notes}` (hand-written, not regenerated):_\n\n{text}\n");
         }
     }

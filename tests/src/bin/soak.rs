@@ -64,7 +64,12 @@ fn main() {
     let base: Vec<String> = ["run", "--quiet", "--checkpoint-every", "5", "--actors", "2", "--run-id", &run_id]
         .iter()
         .map(|s| s.to_string())
-        .chain(["--total-physics-steps".to_owned(), budget.to_string(), "--runs-dir".to_owned(), runs_dir.display().to_string()])
+        .chain([
+            "--total-physics-steps".to_owned(),
+            budget.to_string(),
+            "--runs-dir".to_owned(),
+            runs_dir.display().to_string(),
+        ])
         .collect();
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     let start = Instant::now();
@@ -86,7 +91,8 @@ fn main() {
             let _ = learner.wait();
             learner_kills += 1;
             std::thread::sleep(Duration::from_millis(500));
-            let resume = vec!["run".to_owned(), "--quiet".to_owned(), "--resume".to_owned(), run_dir.display().to_string()];
+            let resume =
+                vec!["run".to_owned(), "--quiet".to_owned(), "--resume".to_owned(), run_dir.display().to_string()];
             learner = spawn(&bin_dir, &root, &resume, &log);
             resumes += 1;
             continue;
@@ -111,7 +117,8 @@ fn main() {
     // Audit: every update holds exactly b transitions of its own version, and within an
     // actor incarnation (a run of indices from 0) no index appears twice or is skipped.
     let meta: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("meta.json")).unwrap_or_default()).unwrap_or_default();
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("meta.json")).unwrap_or_default())
+            .unwrap_or_default();
     let b = meta["resolved"]["hp"]["batch_size"].as_u64().unwrap_or(0);
     let audit = rows(&run_dir.join("batches.csv"));
     let mut per_update: HashMap<u64, u64> = HashMap::new();

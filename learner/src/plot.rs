@@ -1,0 +1,313 @@
+//! Figures as PNG and SVG (plotters): lines with standard-error bands and optional circle
+//! marks, shaped like the paper's (Fig. 1 curves; Figs. 2, 4 vs δt; Figs. 3, 6, 7 vs batch
+//! time), and the mapping from a sweep's summary to its figure.
+//!
+//! Text is drawn with plotters' pure-Rust `ab_glyph` rasteriser, which needs a TrueType
+//! font registered at run time: `$DTPPO_FONT` or the first of a few common system paths
+//! (DejaVu Sans, Liberation Sans). Without one the figure is drawn without any text.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::sweep::SweepError;
+use crate::sweep::aggregate::{CellSummary, Summary};
+use crate::sweep::spec::{Cell, FigureKind, Spec};
+
+/// One line of a figure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend entry.
+    pub label: String,
+    /// (x, mean, standard error) in x order; a NaN standard error draws no band there.
+    pub points: Vec<(f64, f64, f64)>,
+    /// Points circled (e.g. the default b).
+    pub marks: Vec<(f64, f64)>,
+}
+
+/// A figure: axes and lines.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    /// Title.
+    pub title: String,
+    /// x-axis description.
+    pub x_label: String,
+    /// y-axis description.
+    pub y_label: String,
+    /// Base-2 logarithmic x axis.
+    pub log_x: bool,
+    /// The lines.
+    pub series: Vec<Series>,
+}
+
+const COLOURS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+/// Registers a system font once; false when none was found (figures then have no text).
+fn font_available() -> bool {
+    static OK: OnceLock<bool> = OnceLock::new();
+    *OK.get_or_init(|| {
+        let candidates = std::env::var("DTPPO_FONT").into_iter().map(PathBuf::from).chain(
+            [
+                "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+                "/usr/share/fonts/TTF/DejaVuSans.ttf",
+                "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+                "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+                "/usr/share/fonts/liberation/LiberationSans-Regular.ttf",
+            ]
+            .into_iter()
+            .map(PathBuf::from),
+        );
+        for p in candidates {
+            if let Ok(bytes) = std::fs::read(&p) {
+                // Registered fonts live for the whole process; leaking the bytes once is the price.
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
+
+/// Draws `fig` into `<stem>.png` and `<stem>.svg`; returns the two paths.
+pub fn render(fig: &Figure, stem: &Path) -> Result<Vec<PathBuf>, SweepError> {
+    let text = font_available();
+    let png = stem.with_extension("png");
+    let svg = stem.with_extension("svg");
+    let size = (900, 600);
+    draw(BitMapBackend::new(&png, size).into_drawing_area(), fig, text)
+        .map_err(|message| SweepError::Plot { path: png.clone(), message })?;
+    draw(SVGBackend::new(&svg, size).into_drawing_area(), fig, text)
+        .map_err(|message| SweepError::Plot { path: svg.clone(), message })?;
+    Ok(vec![png, svg])
+}
+
+fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) =
+        vals.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let pad = if hi > lo { (hi - lo) * 0.05 } else { lo.abs().max(1.0) * 0.1 };
+    (lo - pad, hi + pad)
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, fig: &Figure, text: bool) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let tx = |x: f64| if fig.log_x { x.max(1e-12).log2() } else { x };
+    root.fill(&WHITE).map_err(e)?;
+    let (x0, x1) = range(fig.series.iter().flat_map(|s| s.points.iter().map(|p| tx(p.0))));
+    let (y0, y1) = range(fig.series.iter().flat_map(|s| {
+        s.points.iter().flat_map(|&(_, m, se)| {
+            let se = if se.is_finite() { se } else { 0.0 };
+            [m - se, m + se]
+        })
+    }));
+    let mut b = ChartBuilder::on(&root);
+    b.margin(20);
+    if text {
+        b.caption(&fig.title, ("sans-serif", 24)).x_label_area_size(50).y_label_area_size(70);
+    }
+    let mut chart = b.build_cartesian_2d(x0..x1, y0..y1).map_err(e)?;
+    let xfmt = |x: &f64| {
+        let v = if fig.log_x { 2f64.powf(*x) } else { *x };
+        let r = (v * 1000.0).round() / 1000.0;
+        if r.abs() >= 1e5 { format!("{r:.2e}") } else { format!("{r}") }
+    };
+    let mut mesh = chart.configure_mesh();
+    if text {
+        mesh.x_desc(fig.x_label.as_str())
+            .y_desc(fig.y_label.as_str())
+            .x_label_formatter(&xfmt)
+            .label_style(("sans-serif", 16));
+        if fig.log_x {
+            mesh.x_labels(((x1 - x0).ceil() as usize + 1).max(2));
+        }
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(e)?;
+    for (k, s) in fig.series.iter().enumerate() {
+        let c = COLOURS[k % COLOURS.len()];
+        let pts: Vec<(f64, f64, f64)> =
+            s.points.iter().filter(|p| p.1.is_finite()).map(|&(x, m, se)| (tx(x), m, se)).collect();
+        let band: Vec<(f64, f64)> = pts
+            .iter()
+            .map(|&(x, m, se)| (x, m + if se.is_finite() { se } else { 0.0 }))
+            .chain(pts.iter().rev().map(|&(x, m, se)| (x, m - if se.is_finite() { se } else { 0.0 })))
+            .collect();
+        if pts.len() > 1 {
+            chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.2).filled()))).map_err(e)?;
+        }
+        let line =
+            chart.draw_series(LineSeries::new(pts.iter().map(|&(x, m, _)| (x, m)), c.stroke_width(2))).map_err(e)?;
+        if text {
+            line.label(s.label.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+        if pts.len() == 1 {
+            chart.draw_series(pts.iter().map(|&(x, m, _)| Circle::new((x, m), 3, c.filled()))).map_err(e)?;
+        }
+        chart
+            .draw_series(
+                s.marks.iter().filter(|p| p.1.is_finite()).map(|&(x, y)| Circle::new((tx(x), y), 7, c.stroke_width(2))),
+            )
+            .map_err(e)?;
+    }
+    if text && !fig.series.is_empty() {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .label_font(("sans-serif", 15))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)
+}
+
+/// Which cell attributes vary across the sweep: (task, δt, scheme, b, m).
+fn varying(cells: &[CellSummary]) -> [bool; 5] {
+    let differs = |f: &dyn Fn(&Cell) -> String| cells.iter().any(|c| f(&c.cell) != f(&cells[0].cell));
+    [
+        differs(&|c| c.task.name().into()),
+        differs(&|c| c.cycle_time_ms.to_string()),
+        differs(&|c| c.scheme.name().into()),
+        differs(&|c| c.batch_size.to_string()),
+        differs(&|c| c.minibatch_size.to_string()),
+    ]
+}
+
+/// A legend label from the attributes in `which` that vary.
+fn label(c: &Cell, which: [bool; 5]) -> String {
+    let parts = [
+        c.task.name().to_owned(),
+        format!("δt = {} ms", c.cycle_time_ms),
+        c.scheme.name().to_owned(),
+        format!("b = {}", c.batch_size),
+        format!("m = {}", c.minibatch_size),
+    ];
+    let v: Vec<String> = parts.into_iter().zip(which).filter(|(_, w)| *w).map(|(p, _)| p).collect();
+    if v.is_empty() { "all runs".into() } else { v.join(", ") }
+}
+
+/// Groups cells into lines by `key`, keeping first-seen order.
+fn group(cells: &[CellSummary], key: impl Fn(&Cell) -> String) -> Vec<(String, Vec<&CellSummary>)> {
+    let mut out: Vec<(String, Vec<&CellSummary>)> = Vec::new();
+    for c in cells {
+        let k = key(&c.cell);
+        match out.iter_mut().find(|(g, _)| *g == k) {
+            Some((_, v)) => v.push(c),
+            None => out.push((k, vec![c])),
+        }
+    }
+    out
+}
+
+fn sorted(mut pts: Vec<(f64, f64, f64)>) -> Vec<(f64, f64, f64)> {
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    pts
+}
+
+/// The figure of a sweep's summary, shaped by the spec's `figure.kind`.
+pub fn figure(spec: &Spec, s: &Summary) -> Figure {
+    let cells = &s.cells;
+    let v = varying(cells);
+    let f = &spec.figure;
+    let title = if f.title.is_empty() { spec.name.clone() } else { f.title.clone() };
+    let overall = "overall average return".to_owned();
+    match f.kind {
+        FigureKind::Curves => Figure {
+            title,
+            x_label: "physics steps".into(),
+            y_label: "episodic return".into(),
+            log_x: false,
+            series: cells
+                .iter()
+                .map(|c| Series { label: label(&c.cell, v), points: c.curve.clone(), marks: vec![] })
+                .collect(),
+        },
+        FigureKind::VsDt => Figure {
+            title,
+            x_label: "δt (ms)".into(),
+            y_label: overall,
+            log_x: true,
+            series: group(cells, |c| label(c, [v[0], false, v[2], v[3], v[4]]))
+                .into_iter()
+                .map(|(label, g)| Series {
+                    label,
+                    points: sorted(g.iter().map(|c| (c.cell.cycle_time_ms, c.mean, c.se)).collect()),
+                    marks: vec![],
+                })
+                .collect(),
+        },
+        FigureKind::VsDtTuned => {
+            let mut series = Vec::new();
+            for (name, g) in group(cells, |c| label(c, [v[0], false, v[2], false, false])) {
+                let prefix = if name == "all runs" { String::new() } else { format!("{name}, ") };
+                let default_b = f.default_batch_size;
+                let def: Vec<_> = g
+                    .iter()
+                    .filter(|c| default_b.is_none_or(|b| c.cell.batch_size == b))
+                    .map(|c| (c.cell.cycle_time_ms, c.mean, c.se))
+                    .collect();
+                let mut tuned: Vec<(f64, f64, f64)> = Vec::new();
+                for c in &g {
+                    if !c.mean.is_finite() {
+                        continue;
+                    }
+                    match tuned.iter_mut().find(|t| t.0 == c.cell.cycle_time_ms) {
+                        Some(t) if t.1 >= c.mean => {}
+                        Some(t) => *t = (c.cell.cycle_time_ms, c.mean, c.se),
+                        None => tuned.push((c.cell.cycle_time_ms, c.mean, c.se)),
+                    }
+                }
+                let dl = default_b.map_or("default b, m".to_owned(), |b| format!("default b = {b}"));
+                series.push(Series { label: format!("{prefix}{dl}"), points: sorted(def), marks: vec![] });
+                series.push(Series {
+                    label: format!("{prefix}tuned b, m (best per δt)"),
+                    points: sorted(tuned),
+                    marks: vec![],
+                });
+            }
+            Figure { title, x_label: "δt (ms)".into(), y_label: overall, log_x: true, series }
+        }
+        FigureKind::VsBatchTime => Figure {
+            title,
+            x_label: "batch time δt·b_δt (s)".into(),
+            y_label: overall,
+            log_x: true,
+            series: group(cells, |c| label(c, [v[0], v[1], v[2], false, false]))
+                .into_iter()
+                .map(|(label, g)| {
+                    let points = sorted(g.iter().map(|c| (c.cell.batch_time_s, c.mean, c.se)).collect());
+                    let marks = f.mark_batch_time_s.map_or(vec![], |t| {
+                        points.iter().filter(|p| (p.0 - t).abs() <= 0.02 * t).map(|p| (p.0, p.1)).collect()
+                    });
+                    Series { label, points, marks }
+                })
+                .collect(),
+        },
+    }
+}
+
+/// Draws a sweep's figure into `<stem>.png` and `<stem>.svg`.
+pub fn sweep_figure(spec: &Spec, s: &Summary, stem: &Path) -> Result<Vec<PathBuf>, SweepError> {
+    render(&figure(spec, s), stem)
+}

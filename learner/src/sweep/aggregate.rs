@@ -1,0 +1,270 @@
+//! Aggregation of a sweep: per run the learning curve and its overall average return, per
+//! cell the mean and standard error over seeds; written as `runs.csv`, `summary.csv` and
+//! `curves.csv` in the sweep folder.
+//!
+//! The overall average return of a run is the mean undiscounted return of every episode
+//! that ended during the run. `metrics.csv` holds, per update, the mean return of the
+//! episodes that ended in that batch (`charts/episodic_return`) and their count
+//! (`charts/episodes`), so the run's value is `Σ rᵤ·nᵤ / Σ nᵤ` — each episode weighs the
+//! same, which is the area under the per-episode learning curve divided by its length.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::SweepError;
+use super::spec::{Cell, Plan};
+
+/// Points of the binned learning curves (over the budget in physics steps).
+pub const CURVE_BINS: usize = 50;
+
+/// One update's episode statistics, from `metrics.csv`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateEpisodes {
+    /// Physics steps at the end of the update.
+    pub physics_steps: f64,
+    /// Mean return of the episodes that ended in the update (NaN when none).
+    pub mean_return: f64,
+    /// Episodes that ended in the update.
+    pub episodes: u64,
+}
+
+/// Reads the episode columns of a `metrics.csv`.
+pub fn read_metrics(path: &Path) -> Result<Vec<UpdateEpisodes>, SweepError> {
+    let text = std::fs::read_to_string(path).map_err(|source| SweepError::Io {
+        what: "read",
+        path: path.to_owned(),
+        source,
+    })?;
+    parse_metrics(&text).map_err(|message| SweepError::Metrics { path: path.to_owned(), message })
+}
+
+/// Parses `metrics.csv` text (columns found by their CleanRL names).
+pub fn parse_metrics(text: &str) -> Result<Vec<UpdateEpisodes>, String> {
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or("empty file")?.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).ok_or(format!("no column {name}"));
+    let (ip, ir, ie) = (col("physics_steps")?, col("charts/episodic_return")?, col("charts/episodes")?);
+    let mut out = Vec::new();
+    for (i, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let f: Vec<&str> = line.split(',').collect();
+        let get = |j: usize| f.get(j).copied().ok_or(format!("row {}: too few fields", i + 1));
+        let num = |j: usize| get(j).map(|s| s.trim().parse::<f64>().unwrap_or(f64::NAN));
+        out.push(UpdateEpisodes {
+            physics_steps: num(ip)?,
+            mean_return: num(ir)?,
+            episodes: get(ie)?.trim().parse::<u64>().map_err(|e| format!("row {}: charts/episodes: {e}", i + 1))?,
+        });
+    }
+    Ok(out)
+}
+
+/// `Σ rᵤ·nᵤ / Σ nᵤ` over updates that ended episodes; `None` when no episode ended.
+pub fn overall_average_return(rows: &[UpdateEpisodes]) -> Option<f64> {
+    let (sum, n) = rows
+        .iter()
+        .filter(|r| r.episodes > 0 && r.mean_return.is_finite())
+        .fold((0.0, 0u64), |(s, n), r| (s + r.mean_return * r.episodes as f64, n + r.episodes));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// The learning curve in `bins` equal slices of `[0, budget]` physics steps: per slice the
+/// episode-weighted mean return of the updates that ended in it (NaN when none did).
+pub fn binned_curve(rows: &[UpdateEpisodes], budget: f64, bins: usize) -> Vec<f64> {
+    let mut sum = vec![0.0; bins];
+    let mut n = vec![0u64; bins];
+    for r in rows.iter().filter(|r| r.episodes > 0 && r.mean_return.is_finite()) {
+        // An update that ends exactly at the budget belongs to the last slice.
+        let b = (((r.physics_steps / budget) * bins as f64).ceil() as usize).clamp(1, bins) - 1;
+        sum[b] += r.mean_return * r.episodes as f64;
+        n[b] += r.episodes;
+    }
+    sum.iter().zip(&n).map(|(s, &k)| if k > 0 { s / k as f64 } else { f64::NAN }).collect()
+}
+
+/// Mean and standard error (sample standard deviation / √n) of the finite values; the
+/// standard error is NaN with fewer than two values.
+pub fn mean_se(xs: &[f64]) -> (f64, f64, usize) {
+    let v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
+    let n = v.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN, 0);
+    }
+    let mean = v.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (mean, f64::NAN, n);
+    }
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    (mean, (var / n as f64).sqrt(), n)
+}
+
+/// One run's result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunResult {
+    /// Overall average return (NaN when the run did not finish or ended no episode).
+    pub overall: f64,
+    /// Episodes that ended.
+    pub episodes: u64,
+    /// Binned learning curve.
+    pub curve: Vec<f64>,
+    /// The run finished (`done` marker present).
+    pub finished: bool,
+}
+
+/// One cell's aggregate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellSummary {
+    /// The cell.
+    pub cell: Cell,
+    /// Runs planned.
+    pub seeds: usize,
+    /// Finished runs that entered the mean.
+    pub runs: usize,
+    /// Mean over seeds of the overall average return.
+    pub mean: f64,
+    /// Its standard error.
+    pub se: f64,
+    /// Per curve bin: (physics steps at the bin's end, mean, standard error).
+    pub curve: Vec<(f64, f64, f64)>,
+}
+
+/// Everything the aggregation produced.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    /// Per cell, in grid order.
+    pub cells: Vec<CellSummary>,
+    /// Per run, in plan order.
+    pub runs: Vec<RunResult>,
+}
+
+/// Reads every finished run of `plan` under `runs_dir` and aggregates.
+pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
+    let mut runs = Vec::with_capacity(plan.runs.len());
+    for r in &plan.runs {
+        let dir = runs_dir.join(&r.run_id);
+        if !super::schedule::run_finished(runs_dir, r) {
+            runs.push(RunResult { overall: f64::NAN, episodes: 0, curve: vec![f64::NAN; CURVE_BINS], finished: false });
+            continue;
+        }
+        let rows = read_metrics(&dir.join("metrics.csv"))?;
+        runs.push(RunResult {
+            overall: overall_average_return(&rows).unwrap_or(f64::NAN),
+            episodes: rows.iter().map(|u| u.episodes).sum(),
+            curve: binned_curve(&rows, r.physics_steps as f64, CURVE_BINS),
+            finished: true,
+        });
+    }
+    let mut cells = Vec::with_capacity(plan.cells.len());
+    for c in &plan.cells {
+        let mine: Vec<(usize, &RunResult)> = plan
+            .runs
+            .iter()
+            .zip(&runs)
+            .enumerate()
+            .filter(|(_, (p, _))| p.cell == c.index)
+            .map(|(i, (_, r))| (i, r))
+            .collect();
+        let overall: Vec<f64> = mine.iter().filter(|(_, r)| r.finished).map(|(_, r)| r.overall).collect();
+        let (mean, se, n) = mean_se(&overall);
+        let budget = mine.first().map_or(1.0, |(i, _)| plan.runs[*i].physics_steps as f64);
+        let curve = (0..CURVE_BINS)
+            .map(|b| {
+                let xs: Vec<f64> = mine.iter().filter(|(_, r)| r.finished).map(|(_, r)| r.curve[b]).collect();
+                let (m, s, _) = mean_se(&xs);
+                (budget * (b + 1) as f64 / CURVE_BINS as f64, m, s)
+            })
+            .collect();
+        cells.push(CellSummary { cell: c.clone(), seeds: mine.len(), runs: n, mean, se, curve });
+    }
+    Ok(Summary { cells, runs })
+}
+
+fn num(x: f64) -> String {
+    if x.is_finite() { format!("{x}") } else { "NaN".into() }
+}
+
+/// `summary.csv`: one row per cell.
+pub fn summary_csv(s: &Summary) -> String {
+    let mut out = String::from(
+        "cell,task,cycle_time_ms,scheme,batch_size,minibatch_size,batch_size_dt,minibatch_size_dt,batch_time_s,seeds,runs,overall_average_return_mean,overall_average_return_se\n",
+    );
+    for c in &s.cells {
+        let k = &c.cell;
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            k.key,
+            k.task.name(),
+            k.cycle_time_ms,
+            k.scheme.name(),
+            k.batch_size,
+            k.minibatch_size,
+            k.batch_size_dt,
+            k.minibatch_size_dt,
+            k.batch_time_s,
+            c.seeds,
+            c.runs,
+            num(c.mean),
+            num(c.se)
+        );
+    }
+    out
+}
+
+/// `runs.csv`: one row per run.
+pub fn runs_csv(plan: &Plan, s: &Summary) -> String {
+    let mut out = String::from("run_id,cell,seed,finished,episodes,overall_average_return\n");
+    for (p, r) in plan.runs.iter().zip(&s.runs) {
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{}",
+            p.run_id,
+            plan.cells[p.cell].key,
+            p.seed,
+            u8::from(r.finished),
+            r.episodes,
+            num(r.overall)
+        );
+    }
+    out
+}
+
+/// `curves.csv`: the binned learning curve of every cell.
+pub fn curves_csv(s: &Summary) -> String {
+    let mut out = String::from("cell,physics_steps,episodic_return_mean,episodic_return_se\n");
+    for c in &s.cells {
+        for &(x, m, se) in &c.curve {
+            let _ = writeln!(out, "{},{},{},{}", c.cell.key, x, num(m), num(se));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const METRICS: &str = "update,global_step,physics_steps,charts/episodic_return,charts/episodes\n\
+        1,10,100,NaN,0\n2,20,200,-10,2\n3,30,300,-4,1\n4,40,400,2,3\n";
+
+    #[test]
+    fn sweep_overall_average_weights_by_episodes() {
+        let rows = parse_metrics(METRICS).expect("parses");
+        // (−10·2 − 4·1 + 2·3) / 6 = −18/6 = −3.
+        let v = overall_average_return(&rows).expect("episodes ended");
+        assert!((v - -3.0).abs() < 1e-12, "{v}");
+        assert_eq!(overall_average_return(&rows[..1]), None);
+        // Two slices of 200 steps: (−10·2)/2 = −10 (steps 100, 200) and (−4 + 6)/4 = 0.5.
+        let c = binned_curve(&rows, 400.0, 2);
+        assert!((c[0] - -10.0).abs() < 1e-12 && (c[1] - 0.5).abs() < 1e-12, "{c:?}");
+    }
+
+    #[test]
+    fn sweep_mean_and_standard_error() {
+        // mean 2, sample variance ((1)+(0)+(1))/2 = 1, se = 1/√3.
+        let (m, se, n) = mean_se(&[1.0, 2.0, 3.0, f64::NAN]);
+        assert_eq!(n, 3);
+        assert!((m - 2.0).abs() < 1e-12 && (se - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+        let (m, se, n) = mean_se(&[5.0]);
+        assert!(m == 5.0 && se.is_nan() && n == 1);
+    }
+}

@@ -1,0 +1,114 @@
+//! `learner sweep` end to end: a tiny grid (2 cells × 2 seeds) through the real learner
+//! and actors, aggregation checked against values computed here from each run's
+//! `metrics.csv`, figures written, and a rerun that skips finished runs.
+
+use std::path::Path;
+use std::time::Duration;
+
+use dtppo_tests::{Csv, Scratch, repo_root, run_bounded};
+
+use crate::{ACTOR, LEARNER};
+
+const LIMIT: Duration = Duration::from_secs(600);
+
+fn sweep(spec: &Path, out: &Path) -> std::process::Output {
+    let mut c = std::process::Command::new(LEARNER);
+    c.current_dir(repo_root())
+        .args(["sweep", "--preset", "tiny", "--jobs", "2", "--actor-bin", ACTOR])
+        .arg("--spec")
+        .arg(spec)
+        .arg("--out")
+        .arg(out);
+    run_bounded(c, LIMIT)
+}
+
+/// Σ r·n / Σ n over the updates that ended episodes, from the raw CSV.
+fn overall(metrics: &Path) -> f64 {
+    let m = Csv::read(metrics);
+    let (r, n) = (m.col("charts/episodic_return"), m.col("charts/episodes"));
+    let (mut s, mut k) = (0.0, 0.0);
+    for (r, n) in r.iter().zip(&n) {
+        if *n > 0.0 {
+            s += r * n;
+            k += n;
+        }
+    }
+    assert!(k > 0.0, "{} ended episodes", metrics.display());
+    s / k
+}
+
+#[test]
+fn sweep_tiny_grid_aggregates_plots_and_resumes() {
+    let s = Scratch::new("sweep");
+    let name = s.run_id.replace('.', "-");
+    let spec = s.runs_dir.join("tiny.toml");
+    let text = format!(
+        "name = \"{name}\"\nconfig_dir = \"{}\"\n[figure]\nkind = \"vs-dt\"\n\
+         [grid]\ntask = [\"reacher\"]\ncycle_time_ms = [16.0, 32.0]\nscheme = [\"default\"]\nbatch_size = [200]\nminibatch_size = [20]\n\
+         [presets.tiny]\nseeds = 2\ntotal_physics_steps = 32000\nactors = 1\n",
+        repo_root().join("configs").display()
+    );
+    std::fs::write(&spec, text).expect("spec should be writable");
+    let out = s.runs_dir.join("out");
+
+    let o = sweep(&spec, &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "sweep failed:\n{err}");
+    assert!(err.contains("4/4 done"), "progress lines count to 4/4:\n{err}");
+    let dir = out.join(format!("{name}-tiny"));
+    let runs = dir.join("runs");
+    let mut ids = Vec::new();
+    for dt in ["16", "32"] {
+        for seed in 1..=2 {
+            ids.push(format!("{name}-tiny-reacher-dt{dt}-default-b200-m20-s{seed}"));
+        }
+    }
+    for id in &ids {
+        assert!(
+            runs.join(id).join("done").is_file() && runs.join(id).join("checkpoint.json").is_file(),
+            "{id} finished"
+        );
+    }
+    assert!(dir.join("sweep.json").is_file(), "sweep.json records the plan");
+
+    // Aggregation against values computed here: mean and standard error over the 2 seeds.
+    let summary = Csv::read(&dir.join("summary.csv"));
+    assert_eq!(summary.rows.len(), 2, "one row per cell");
+    let (mean, se, nruns) =
+        (summary.col("overall_average_return_mean"), summary.col("overall_average_return_se"), summary.col("runs"));
+    for (cell, pair) in ids.chunks(2).enumerate() {
+        let (a, b) =
+            (overall(&runs.join(&pair[0]).join("metrics.csv")), overall(&runs.join(&pair[1]).join("metrics.csv")));
+        let m = (a + b) / 2.0;
+        // Sample sd of two values is |a − b|/√2; over √2 that is |a − b|/2.
+        let e = (a - b).abs() / 2.0;
+        let tol = 1e-9 * (1.0 + m.abs());
+        assert_eq!(nruns[cell], 2.0);
+        assert!((mean[cell] - m).abs() < tol, "cell {cell}: mean {} vs {m}", mean[cell]);
+        assert!((se[cell] - e).abs() < tol, "cell {cell}: se {} vs {e}", se[cell]);
+    }
+    let per_run = Csv::read(&dir.join("runs.csv"));
+    assert_eq!(per_run.rows.len(), 4);
+
+    for f in ["figure.png", "figure.svg"] {
+        let bytes = std::fs::read(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert!(bytes.len() > 1000, "{f} has content");
+    }
+    assert!(std::fs::read(dir.join("figure.png")).expect("png").starts_with(b"\x89PNG"), "a real PNG");
+    assert!(std::fs::read_to_string(dir.join("figure.svg")).expect("svg").contains("<svg"), "a real SVG");
+
+    // Resume: one run loses its marker (as if killed half-way); the rerun redoes only it.
+    let stamp =
+        |id: &str| std::fs::metadata(runs.join(id).join("metrics.csv")).and_then(|m| m.modified()).expect("mtime");
+    let before: Vec<_> = ids.iter().map(|id| stamp(id)).collect();
+    std::fs::remove_file(runs.join(&ids[3]).join("done")).expect("marker removable");
+    let o = sweep(&spec, &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "resumed sweep failed:\n{err}");
+    assert!(err.contains("3 already done"), "three runs skipped:\n{err}");
+    assert!(err.contains("4/4 done"), "{err}");
+    for (i, id) in ids.iter().enumerate().take(3) {
+        assert_eq!(stamp(id), before[i], "{id} was not run again");
+    }
+    assert!(runs.join(&ids[3]).join("done").is_file(), "the unfinished run was redone");
+}
