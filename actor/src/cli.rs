@@ -30,7 +30,7 @@ enum Cmd {
     /// policy without --checkpoint.
     Render(RenderArgs),
     /// Join a running UR-Reacher-2 learner with a real or emulated UR5 over RTDE.
-    Robot(crate::robot::cli::RobotCli),
+    Robot(Box<crate::robot::cli::RobotCli>),
 }
 
 #[derive(Debug, Args)]

@@ -682,7 +682,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             nonfinite_resets: nonfinite.iter().sum(),
         };
         files.metrics(&row)?;
-        if opts.checkpoint_every > 0 && update % opts.checkpoint_every == 0 && !last {
+        if opts.checkpoint_every > 0 && update.is_multiple_of(opts.checkpoint_every) && !last {
             save(LearnerState {
                 update,
                 version,

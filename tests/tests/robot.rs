@@ -22,7 +22,8 @@ const TIGHT_HIGH: &str = "0.2,0.02,10";
 
 /// A running emulator and its ports.
 struct Emulator {
-    guard: Guard,
+    /// Kills the emulator when dropped.
+    _guard: Guard,
     ports: [u16; 3],
 }
 
@@ -53,7 +54,7 @@ impl Emulator {
         BufReader::new(out).read_line(&mut line).expect("emulator stdout should be readable");
         assert!(line.starts_with("ur5-emulator "), "emulator did not start: {line:?}; see {}", log.display());
         let ports = [port_of(&line, "rtde="), port_of(&line, "script="), port_of(&line, "dashboard=")];
-        Emulator { guard, ports }
+        Emulator { _guard: guard, ports }
     }
 
     /// The emulator's counters, from its dashboard.
