@@ -156,7 +156,7 @@ pub struct UpdateStats {
     pub approx_kl: f32,
     /// Fraction of samples with `|ratio − 1| > clip_coef`.
     pub clipfrac: f32,
-    /// True if a non-finite loss was seen and the update was abandoned: weights and optimiser
+    /// True if a non-finite loss or non-finite weights were seen and the update was abandoned: weights and optimiser
     /// state are those from before the update (the shuffle RNG has still advanced by one
     /// update); the losses above are then partial means and may be non-finite.
     pub skipped: bool,
@@ -542,7 +542,9 @@ impl Ppo {
         }
 
         let steps = (self.cfg.epochs * m).max(1) as f32;
-        let skipped = !(acc[0].is_finite() && acc[1].is_finite());
+        // A finite loss can still end in non-finite parameters (an overflowing Adam step);
+        // neither may reach the weights actors use.
+        let skipped = !(acc[0].is_finite() && acc[1].is_finite()) || !params.iter().all(|p| p.is_finite());
         if skipped {
             self.optim = optim_before;
         } else {

@@ -626,16 +626,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let explained_variance = explained_variance(values, &batch.returns);
         let assemble_s = t_update.elapsed().as_secs_f64();
         let t_epochs = Instant::now();
-        let before = ppo.state();
-        let mut stats = ppo.update(&batch);
-        if !stats.skipped && !ppo.policy_flat().iter().all(|w| w.is_finite()) {
-            // A finite loss can still produce non-finite weights (an overflowing step): keep
-            // the previous weights and optimiser state, and report the update as skipped.
-            tracing::warn!("update {update} produced non-finite weights; keeping the previous ones");
-            ppo.restore(&before).map_err(TrainError::Resume)?;
-            stats.skipped = true;
-        }
+        let stats = ppo.update(&batch);
         if stats.skipped {
+            // Non-finite loss or weights: `Ppo::update` kept the previous weights and optimiser state.
+            tracing::warn!("update {update} skipped for non-finite values; keeping the previous weights");
             skipped_updates += 1;
         }
         let update_s = t_update.elapsed().as_secs_f64();
