@@ -544,7 +544,7 @@ impl Ppo {
         let steps = (self.cfg.epochs * m).max(1) as f32;
         // A finite loss can still end in non-finite parameters (an overflowing Adam step);
         // neither may reach the weights actors use.
-        let skipped = !(acc[0].is_finite() && acc[1].is_finite()) || !params.iter().all(|p| p.is_finite());
+        let skipped = !(acc[0].is_finite() && acc[1].is_finite() && params.iter().all(|p| p.is_finite()));
         if skipped {
             self.optim = optim_before;
         } else {
