@@ -120,3 +120,17 @@ pub fn meta(run_dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(run_dir.join("meta.json")).expect("meta.json should exist");
     serde_json::from_str(&text).expect("meta.json should parse")
 }
+
+/// Child pids of `pid` (Linux `/proc`).
+pub fn children(pid: u32) -> Vec<u32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+/// The value after flag `name` in `args`, for the small helper binaries.
+pub fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
+}

@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use dtppo_tests::{Csv, Scratch, meta, run_bounded};
+use dtppo_tests::{Csv, Scratch, children, meta, run_bounded};
 
 use crate::learner_run;
 
@@ -180,15 +180,6 @@ fn ctrl_c_stops_every_process_and_leaves_no_shared_memory() {
     assert!(!alive.expect("kill should run").success(), "a process of the run survived");
     assert!(s.run_dir().join("checkpoint.json").exists(), "a checkpoint is written on interrupt");
     assert_eq!(leftovers(&s.run_id), Vec::<String>::new());
-}
-
-/// Child pids of `pid` (Linux `/proc`).
-fn children(pid: u32) -> Vec<u32> {
-    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
-        .unwrap_or_default()
-        .split_whitespace()
-        .filter_map(|p| p.parse().ok())
-        .collect()
 }
 
 #[test]

@@ -12,8 +12,10 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape};
-use common::wire::{self, Capacity, Ipc, Transition};
+use common::wire::{Ipc, Transition};
+use dtppo_tests::arg;
 use iceoryx2::prelude::*;
+use learner::checkpoint::write_bytes_atomic;
 use serde_json::{Value, json};
 
 const DTS: [f64; 6] = [2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
@@ -38,10 +40,6 @@ fn stats(xs: &mut [f64]) -> Value {
 struct BenchHeader {
     sent_ns: u64,
     seq: u64,
-}
-
-fn bench_service_name(tag: &str) -> ServiceName {
-    ServiceName::new(&format!("dtppo-bench/{tag}/{}", std::process::id())).expect("valid bench service name")
 }
 
 /// Child role: publish `reps` rollouts of `len` transitions on the bench service.
@@ -449,10 +447,6 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
-}
-
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(role) = arg(&args, "--role") {
@@ -475,9 +469,6 @@ fn main() {
     let root: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repo root").to_owned();
     let reps = if quick { 20 } else { 100 };
     set_log_level(LogLevel::Error);
-    let _ = bench_service_name("init");
-    let _ = wire::shm_prefix("x");
-    let _ = Capacity { actors: 1 };
 
     eprintln!("bench: environments");
     let env = stage_binary(&bin_dir.join("env_bench"), if quick { &["--quick"] } else { &[] });
@@ -512,17 +503,12 @@ fn main() {
     });
     let out_json = root.join("bench/results.json");
     let _ = std::fs::create_dir_all(root.join("bench"));
-    write_atomic(&out_json, serde_json::to_string_pretty(&results).expect("json").as_bytes());
+    write_bytes_atomic(&out_json, serde_json::to_string_pretty(&results).expect("json").as_bytes())
+        .expect("bench/results.json should be writable");
     let md = markdown(&results);
     let _ = std::fs::create_dir_all(root.join("docs"));
-    write_atomic(&root.join("docs/benchmarks.md"), md.as_bytes());
+    write_bytes_atomic(&root.join("docs/benchmarks.md"), md.as_bytes()).expect("docs/benchmarks.md should be writable");
     println!("{md}");
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).expect("write");
-    std::fs::rename(&tmp, path).expect("rename");
 }
 
 fn f(v: &Value) -> String {
