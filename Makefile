@@ -83,9 +83,10 @@ clean:
 	$(CARGO) clean
 
 ## Paper-reproduction sweep: configs/experiments/$(EXP).toml at PRESET (quick or full), JOBS runs
-## at a time; rerunning resumes. Writes runs/experiments/$(EXP)-$(PRESET)/ (summary.csv, figure.png/svg).
+## at a time (default: the number of cores; a run's result does not depend on it); rerunning resumes.
+## Writes runs/experiments/$(EXP)-$(PRESET)/ (summary.csv, figure.png/svg).
 EXP     ?= fig1
 PRESET  ?= quick
-JOBS    ?= 1
+JOBS    ?= $(shell nproc 2>/dev/null || echo 1)
 experiment: build
 	$(BIN)/learner sweep --spec configs/experiments/$(EXP).toml --preset $(PRESET) --jobs $(JOBS) $(ARGS)

@@ -311,3 +311,66 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
 pub fn sweep_figure(spec: &Spec, s: &Summary, stem: &Path) -> Result<Vec<PathBuf>, SweepError> {
     render(&figure(spec, s), stem)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sweep::aggregate::CellSummary;
+
+    /// A summary of `spec`'s quick plan with the given cell means (standard error 0.5).
+    fn summary(spec: &Spec, means: &[f64]) -> Summary {
+        let plan = spec.plan("quick").expect("plan");
+        assert_eq!(plan.cells.len(), means.len());
+        let cells = plan
+            .cells
+            .iter()
+            .zip(means)
+            .map(|(c, &m)| CellSummary { cell: c.clone(), seeds: 2, runs: 2, mean: m, se: 0.5, curve: vec![] })
+            .collect();
+        Summary { cells, runs: vec![] }
+    }
+
+    fn spec(kind: &str, figure: &str, grid: &str) -> Spec {
+        let text = format!(
+            "name = \"t\"\nconfig_dir = \"{}/../configs\"\n[figure]\nkind = \"{kind}\"\n{figure}\n[grid]\n{grid}\n\
+             [presets.quick]\nseeds = 2\ntotal_physics_steps = 1000\n",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        Spec::parse(&text, "t").expect("spec should parse")
+    }
+
+    #[test]
+    fn tuned_line_is_the_best_b_per_dt_and_default_the_named_b() {
+        let s = spec(
+            "vs-dt-tuned",
+            "default_batch_size = 2000",
+            "cycle_time_ms = [16.0, 32.0]\nscheme = [\"default\"]\nbatch_size = [1000, 2000]",
+        );
+        // Grid order: (16, 1000), (16, 2000), (32, 1000), (32, 2000).
+        let f = figure(&s, &summary(&s, &[5.0, 3.0, 1.0, 4.0]));
+        assert!(f.log_x);
+        assert_eq!(f.series.len(), 2);
+        assert_eq!(f.series[0].label, "default b = 2000");
+        assert_eq!(f.series[0].points, vec![(16.0, 3.0, 0.5), (32.0, 4.0, 0.5)]);
+        assert_eq!(f.series[1].points, vec![(16.0, 5.0, 0.5), (32.0, 4.0, 0.5)]);
+    }
+
+    #[test]
+    fn batch_time_figure_has_a_line_per_dt_and_marks_the_default_b() {
+        let s = spec(
+            "vs-batch-time",
+            "mark_batch_time_s = 32.0",
+            "cycle_time_ms = [8.0, 32.0]\nscheme = [\"dt-aware\"]\nbatch_time_s = [32.0, 8.0]",
+        );
+        // Grid order: δt 8 at T 32 and 8, then δt 32 at T 32 and 8.
+        let f = figure(&s, &summary(&s, &[1.0, 2.0, 3.0, 4.0]));
+        assert_eq!(f.series.len(), 2);
+        assert_eq!(f.series[0].label, "δt = 8 ms");
+        assert_eq!(f.series[0].points, vec![(8.0, 2.0, 0.5), (32.0, 1.0, 0.5)], "sorted by batch time");
+        assert_eq!(f.series[0].marks, vec![(32.0, 1.0)]);
+        assert_eq!(f.series[1].label, "δt = 32 ms");
+        assert_eq!(f.series[1].marks, vec![(32.0, 3.0)]);
+        // Each δt's batch time is δt·b_δt: the same T on both lines.
+        assert_eq!(f.series[1].points.iter().map(|p| p.0).collect::<Vec<_>>(), vec![8.0, 32.0]);
+    }
+}

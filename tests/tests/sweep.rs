@@ -101,6 +101,7 @@ fn sweep_tiny_grid_aggregates_plots_and_resumes() {
     let stamp =
         |id: &str| std::fs::metadata(runs.join(id).join("metrics.csv")).and_then(|m| m.modified()).expect("mtime");
     let before: Vec<_> = ids.iter().map(|id| stamp(id)).collect();
+    let first = overall(&runs.join(&ids[3]).join("metrics.csv"));
     std::fs::remove_file(runs.join(&ids[3]).join("done")).expect("marker removable");
     let o = sweep(&spec, &out);
     let err = String::from_utf8_lossy(&o.stderr);
@@ -111,4 +112,7 @@ fn sweep_tiny_grid_aggregates_plots_and_resumes() {
         assert_eq!(stamp(id), before[i], "{id} was not run again");
     }
     assert!(runs.join(&ids[3]).join("done").is_file(), "the unfinished run was redone");
+    // A seed fixes a run: redone alone, it returns exactly what it returned beside another job.
+    let again = overall(&runs.join(&ids[3]).join("metrics.csv"));
+    assert_eq!(again.to_bits(), first.to_bits(), "redone run: {again} vs {first}");
 }

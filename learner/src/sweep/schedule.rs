@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use super::aggregate::{self, Summary};
 use super::spec::{Plan, RunPlan, Spec};
-use super::{DONE_MARKER, SweepError, estimate_s, fmt_duration};
+use super::{DONE_MARKER, SweepError, estimate_s, fmt_duration, jobs_speedup};
 
 /// What to sweep and how.
 #[derive(Debug, Clone)]
@@ -84,17 +84,17 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
     let runs_dir = dir.join("runs");
     let jobs = o.jobs.max(1);
     let pending: Vec<usize> = (0..plan.runs.len()).filter(|&i| !run_finished(&runs_dir, &plan.runs[i])).collect();
-    let est: Vec<f64> =
-        plan.runs.iter().map(|r| estimate_s(r.physics_steps, plan.cells[r.cell].cycle_time_ms)).collect();
+    let est: Vec<f64> = plan.runs.iter().map(|r| estimate_s(r.physics_steps, &plan.cells[r.cell].cost)).collect();
     let est_pending: f64 = pending.iter().map(|&i| est[i]).sum();
     eprintln!(
-        "sweep {}-{}: {} cells × seeds = {} runs, {} already done; {} to run, estimated {} at --jobs 1 ({} total)",
+        "sweep {}-{}: {} cells × seeds = {} runs, {} already done; {} to run, estimated {} at --jobs {jobs} ({} at --jobs 1, {} for all runs)",
         plan.name,
         plan.preset,
         plan.cells.len(),
         plan.runs.len(),
         plan.runs.len() - pending.len(),
         pending.len(),
+        fmt_duration(est_pending / jobs_speedup(jobs)),
         fmt_duration(est_pending),
         fmt_duration(est.iter().sum())
     );
@@ -138,7 +138,7 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
         // Observed seconds per estimated second so far, times the estimate of what is left.
         let eta = |done_est: f64| {
             let left = est_pending - done_est;
-            if done_est > 0.0 { start.elapsed().as_secs_f64() * left / done_est } else { left / jobs as f64 }
+            if done_est > 0.0 { start.elapsed().as_secs_f64() * left / done_est } else { left / jobs_speedup(jobs) }
         };
         loop {
             match rx.recv_timeout(Duration::from_secs(1)) {

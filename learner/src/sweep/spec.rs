@@ -169,6 +169,8 @@ pub struct Cell {
     pub minibatch_size_dt: usize,
     /// Batch time δt·b_δt in seconds, as resolved.
     pub batch_time_s: f64,
+    /// What the run time depends on (for the estimate).
+    pub cost: super::RunCost,
 }
 
 /// One training run of the sweep.
@@ -402,6 +404,13 @@ impl Spec {
             batch_size_dt: r.hp.batch_size,
             minibatch_size_dt: r.hp.minibatch_size,
             batch_time_s: c.cycle_time_ms * r.hp.batch_size as f64 / 1000.0,
+            cost: super::RunCost {
+                task: c.task,
+                action_repeat: r.action_repeat,
+                batch_size: r.hp.batch_size,
+                minibatch_size: r.hp.minibatch_size,
+                epochs: c.epochs,
+            },
         };
         Ok((cell, args))
     }
