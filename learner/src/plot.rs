@@ -127,7 +127,7 @@ where
     let xfmt = |x: &f64| {
         let v = if fig.log_x { 2f64.powf(*x) } else { *x };
         let r = (v * 1000.0).round() / 1000.0;
-        if r.abs() >= 1e5 { format!("{r:.2e}") } else { format!("{r}") }
+        if r.abs() >= 1e5 { format!("{}M", (r / 1e4).round() / 100.0) } else { format!("{r}") }
     };
     let mut mesh = chart.configure_mesh();
     if text {

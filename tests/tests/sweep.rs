@@ -12,9 +12,14 @@ use crate::{ACTOR, LEARNER};
 const LIMIT: Duration = Duration::from_secs(600);
 
 fn sweep(spec: &Path, out: &Path) -> std::process::Output {
+    sweep_with(spec, out, Path::new(ACTOR))
+}
+
+fn sweep_with(spec: &Path, out: &Path, actor: &Path) -> std::process::Output {
     let mut c = std::process::Command::new(LEARNER);
     c.current_dir(repo_root())
-        .args(["sweep", "--preset", "tiny", "--jobs", "2", "--actor-bin", ACTOR])
+        .args(["sweep", "--preset", "tiny", "--jobs", "2", "--actor-bin"])
+        .arg(actor)
         .arg("--spec")
         .arg(spec)
         .arg("--out")
@@ -37,9 +42,8 @@ fn overall(metrics: &Path) -> f64 {
     s / k
 }
 
-#[test]
-fn sweep_tiny_grid_aggregates_plots_and_resumes() {
-    let s = Scratch::new("sweep");
+/// Writes the tiny spec (δt 16 and 32 ms × seeds 1, 2; one actor) and returns its path and name.
+fn tiny_spec(s: &Scratch) -> (std::path::PathBuf, String) {
     let name = s.run_id.replace('.', "-");
     let spec = s.runs_dir.join("tiny.toml");
     let text = format!(
@@ -49,6 +53,13 @@ fn sweep_tiny_grid_aggregates_plots_and_resumes() {
         repo_root().join("configs").display()
     );
     std::fs::write(&spec, text).expect("spec should be writable");
+    (spec, name)
+}
+
+#[test]
+fn sweep_tiny_grid_aggregates_plots_and_resumes() {
+    let s = Scratch::new("sweep");
+    let (spec, name) = tiny_spec(&s);
     let out = s.runs_dir.join("out");
 
     let o = sweep(&spec, &out);
@@ -115,4 +126,46 @@ fn sweep_tiny_grid_aggregates_plots_and_resumes() {
     // A seed fixes a run: redone alone, it returns exactly what it returned beside another job.
     let again = overall(&runs.join(&ids[3]).join("metrics.csv"));
     assert_eq!(again.to_bits(), first.to_bits(), "redone run: {again} vs {first}");
+}
+
+/// A run that fails once is retried and finishes; one that always fails is reported after
+/// its second try while the others finish, and the sweep exits non-zero. The failures are
+/// real: the actor binary is a wrapper that SIGKILLs its learner for the chosen run ids.
+#[test]
+fn sweep_retries_a_failed_run_once_and_goes_on() {
+    let s = Scratch::new("sweep-fail");
+    let (spec, name) = tiny_spec(&s);
+    let flaky = format!("{name}-tiny-reacher-dt16-default-b200-m20-s2");
+    let broken = format!("{name}-tiny-reacher-dt32-default-b200-m20-s2");
+    let once = s.runs_dir.join("killed-once");
+    let wrapper = s.runs_dir.join("actor-wrapper.sh");
+    std::fs::write(
+        &wrapper,
+        format!(
+            "#!/bin/sh\ncase \"$*\" in\n  *{broken}*) kill -9 $PPID; exit 1;;\n  \
+             *{flaky}*) if mkdir '{}' 2>/dev/null; then kill -9 $PPID; exit 1; fi;;\nesac\nexec '{ACTOR}' \"$@\"\n",
+            once.display()
+        ),
+    )
+    .expect("wrapper should be writable");
+    std::process::Command::new("chmod").arg("+x").arg(&wrapper).status().expect("chmod");
+    let out = s.runs_dir.join("out");
+
+    let o = sweep_with(&spec, &out, &wrapper);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a run failed twice, so the sweep fails:\n{err}");
+    assert!(once.is_dir(), "the flaky run's first try was killed");
+    let line = |id: &str, what: &str| err.lines().any(|l| l.contains(id) && l.contains(what));
+    assert!(line(&flaky, "FAILED, will retry once") && line(&flaky, " ok in "), "flaky run retried:\n{err}");
+    assert!(line(&broken, "FAILED, will retry once"), "broken run retried:\n{err}");
+    assert!(line(&broken, "FAILED twice, giving up"), "broken run given up:\n{err}");
+    let runs = out.join(format!("{name}-tiny")).join("runs");
+    for seed in 1..=2 {
+        assert!(runs.join(format!("{name}-tiny-reacher-dt16-default-b200-m20-s{seed}")).join("done").is_file());
+    }
+    assert!(runs.join(format!("{name}-tiny-reacher-dt32-default-b200-m20-s1")).join("done").is_file());
+    assert!(!runs.join(&broken).join("done").is_file(), "the broken run is not marked done");
+    // The summary is still written, from the runs that finished.
+    let summary = Csv::read(&out.join(format!("{name}-tiny")).join("summary.csv"));
+    assert_eq!(summary.col("runs"), vec![2.0, 1.0], "{err}");
 }
