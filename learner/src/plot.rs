@@ -325,7 +325,16 @@ mod tests {
             .cells
             .iter()
             .zip(means)
-            .map(|(c, &m)| CellSummary { cell: c.clone(), seeds: 2, runs: 2, mean: m, se: 0.5, curve: vec![] })
+            .map(|(c, &m)| CellSummary {
+                cell: c.clone(),
+                seeds: 2,
+                runs: 2,
+                mean: m,
+                se: 0.5,
+                final_mean: m,
+                final_se: 0.5,
+                curve: vec![],
+            })
             .collect();
         Summary { cells, runs: vec![] }
     }

@@ -29,11 +29,16 @@ fn sweep_with(spec: &Path, out: &Path, actor: &Path) -> std::process::Output {
 
 /// Σ r·n / Σ n over the updates that ended episodes, from the raw CSV.
 fn overall(metrics: &Path) -> f64 {
+    overall_after(metrics, 0.0)
+}
+
+/// The same over the updates that ended after `from` physics steps.
+fn overall_after(metrics: &Path, from: f64) -> f64 {
     let m = Csv::read(metrics);
-    let (r, n) = (m.col("charts/episodic_return"), m.col("charts/episodes"));
+    let (r, n, x) = (m.col("charts/episodic_return"), m.col("charts/episodes"), m.col("physics_steps"));
     let (mut s, mut k) = (0.0, 0.0);
-    for (r, n) in r.iter().zip(&n) {
-        if *n > 0.0 {
+    for ((r, n), x) in r.iter().zip(&n).zip(&x) {
+        if *n > 0.0 && *x > from {
             s += r * n;
             k += n;
         }
@@ -85,18 +90,21 @@ fn sweep_tiny_grid_aggregates_plots_and_resumes() {
     // Aggregation against values computed here: mean and standard error over the 2 seeds.
     let summary = Csv::read(&dir.join("summary.csv"));
     assert_eq!(summary.rows.len(), 2, "one row per cell");
-    let (mean, se, nruns) =
-        (summary.col("overall_average_return_mean"), summary.col("overall_average_return_se"), summary.col("runs"));
-    for (cell, pair) in ids.chunks(2).enumerate() {
-        let (a, b) =
-            (overall(&runs.join(&pair[0]).join("metrics.csv")), overall(&runs.join(&pair[1]).join("metrics.csv")));
-        let m = (a + b) / 2.0;
-        // Sample sd of two values is |a − b|/√2; over √2 that is |a − b|/2.
-        let e = (a - b).abs() / 2.0;
-        let tol = 1e-9 * (1.0 + m.abs());
-        assert_eq!(nruns[cell], 2.0);
-        assert!((mean[cell] - m).abs() < tol, "cell {cell}: mean {} vs {m}", mean[cell]);
-        assert!((se[cell] - e).abs() < tol, "cell {cell}: se {} vs {e}", se[cell]);
+    let nruns = summary.col("runs");
+    // Final return: the episodes of the last 10 % of the 32 000-step budget.
+    for (what, from) in [("overall_average_return", 0.0), ("final_return", 28_800.0)] {
+        let (mean, se) = (summary.col(&format!("{what}_mean")), summary.col(&format!("{what}_se")));
+        for (cell, pair) in ids.chunks(2).enumerate() {
+            let metrics = |i: usize| runs.join(&pair[i]).join("metrics.csv");
+            let (a, b) = (overall_after(&metrics(0), from), overall_after(&metrics(1), from));
+            let m = (a + b) / 2.0;
+            // Sample sd of two values is |a − b|/√2; over √2 that is |a − b|/2.
+            let e = (a - b).abs() / 2.0;
+            let tol = 1e-9 * (1.0 + m.abs());
+            assert_eq!(nruns[cell], 2.0);
+            assert!((mean[cell] - m).abs() < tol, "cell {cell} {what}: mean {} vs {m}", mean[cell]);
+            assert!((se[cell] - e).abs() < tol, "cell {cell} {what}: se {} vs {e}", se[cell]);
+        }
     }
     let per_run = Csv::read(&dir.join("runs.csv"));
     assert_eq!(per_run.rows.len(), 4);

@@ -7,6 +7,8 @@
 //! episodes that ended in that batch (`charts/episodic_return`) and their count
 //! (`charts/episodes`), so the run's value is `Σ rᵤ·nᵤ / Σ nᵤ` — each episode weighs the
 //! same, which is the area under the per-episode learning curve divided by its length.
+//! The final return is the same mean over the episodes that ended in the last
+//! [`FINAL_FRACTION`] of the budget: where the learning curve ended up.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -16,6 +18,9 @@ use super::spec::{Cell, Plan};
 
 /// Points of the binned learning curves (over the budget in physics steps).
 pub const CURVE_BINS: usize = 50;
+
+/// Share of the budget, at its end, that the final return averages over.
+pub const FINAL_FRACTION: f64 = 0.1;
 
 /// One update's episode statistics, from `metrics.csv`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -67,6 +72,14 @@ pub fn overall_average_return(rows: &[UpdateEpisodes]) -> Option<f64> {
     (n > 0).then(|| sum / n as f64)
 }
 
+/// The overall average return of the updates that ended after `(1 − fraction)·budget`
+/// physics steps; `None` when no episode ended there.
+pub fn final_return(rows: &[UpdateEpisodes], budget: f64, fraction: f64) -> Option<f64> {
+    let from = (1.0 - fraction) * budget;
+    let tail: Vec<UpdateEpisodes> = rows.iter().filter(|r| r.physics_steps > from).copied().collect();
+    overall_average_return(&tail)
+}
+
 /// The learning curve in `bins` equal slices of `[0, budget]` physics steps: per slice the
 /// episode-weighted mean return of the updates that ended in it (NaN when none did).
 pub fn binned_curve(rows: &[UpdateEpisodes], budget: f64, bins: usize) -> Vec<f64> {
@@ -102,6 +115,8 @@ pub fn mean_se(xs: &[f64]) -> (f64, f64, usize) {
 pub struct RunResult {
     /// Overall average return (NaN when the run did not finish or ended no episode).
     pub overall: f64,
+    /// Final return: the last [`FINAL_FRACTION`] of the budget (NaN like `overall`).
+    pub final_return: f64,
     /// Episodes that ended.
     pub episodes: u64,
     /// Binned learning curve.
@@ -123,6 +138,10 @@ pub struct CellSummary {
     pub mean: f64,
     /// Its standard error.
     pub se: f64,
+    /// Mean over seeds of the final return.
+    pub final_mean: f64,
+    /// Its standard error.
+    pub final_se: f64,
     /// Per curve bin: (physics steps at the bin's end, mean, standard error).
     pub curve: Vec<(f64, f64, f64)>,
 }
@@ -142,12 +161,19 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
     for r in &plan.runs {
         let dir = runs_dir.join(&r.run_id);
         if !super::schedule::run_finished(runs_dir, r) {
-            runs.push(RunResult { overall: f64::NAN, episodes: 0, curve: vec![f64::NAN; CURVE_BINS], finished: false });
+            runs.push(RunResult {
+                overall: f64::NAN,
+                final_return: f64::NAN,
+                episodes: 0,
+                curve: vec![f64::NAN; CURVE_BINS],
+                finished: false,
+            });
             continue;
         }
         let rows = read_metrics(&dir.join("metrics.csv"))?;
         runs.push(RunResult {
             overall: overall_average_return(&rows).unwrap_or(f64::NAN),
+            final_return: final_return(&rows, r.physics_steps as f64, FINAL_FRACTION).unwrap_or(f64::NAN),
             episodes: rows.iter().map(|u| u.episodes).sum(),
             curve: binned_curve(&rows, r.physics_steps as f64, CURVE_BINS),
             finished: true,
@@ -165,6 +191,8 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
             .collect();
         let overall: Vec<f64> = mine.iter().filter(|(_, r)| r.finished).map(|(_, r)| r.overall).collect();
         let (mean, se, n) = mean_se(&overall);
+        let finals: Vec<f64> = mine.iter().filter(|(_, r)| r.finished).map(|(_, r)| r.final_return).collect();
+        let (final_mean, final_se, _) = mean_se(&finals);
         let budget = mine.first().map_or(1.0, |(i, _)| plan.runs[*i].physics_steps as f64);
         let curve = (0..CURVE_BINS)
             .map(|b| {
@@ -173,7 +201,7 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
                 (budget * (b + 1) as f64 / CURVE_BINS as f64, m, s)
             })
             .collect();
-        cells.push(CellSummary { cell: c.clone(), seeds: mine.len(), runs: n, mean, se, curve });
+        cells.push(CellSummary { cell: c.clone(), seeds: mine.len(), runs: n, mean, se, final_mean, final_se, curve });
     }
     Ok(Summary { cells, runs })
 }
@@ -185,13 +213,13 @@ fn num(x: f64) -> String {
 /// `summary.csv`: one row per cell.
 pub fn summary_csv(s: &Summary) -> String {
     let mut out = String::from(
-        "cell,task,cycle_time_ms,scheme,batch_size,minibatch_size,batch_size_dt,minibatch_size_dt,batch_time_s,seeds,runs,overall_average_return_mean,overall_average_return_se\n",
+        "cell,task,cycle_time_ms,scheme,batch_size,minibatch_size,batch_size_dt,minibatch_size_dt,batch_time_s,seeds,runs,overall_average_return_mean,overall_average_return_se,final_return_mean,final_return_se\n",
     );
     for c in &s.cells {
         let k = &c.cell;
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             k.key,
             k.task.name(),
             k.cycle_time_ms,
@@ -204,7 +232,9 @@ pub fn summary_csv(s: &Summary) -> String {
             c.seeds,
             c.runs,
             num(c.mean),
-            num(c.se)
+            num(c.se),
+            num(c.final_mean),
+            num(c.final_se)
         );
     }
     out
@@ -212,17 +242,18 @@ pub fn summary_csv(s: &Summary) -> String {
 
 /// `runs.csv`: one row per run.
 pub fn runs_csv(plan: &Plan, s: &Summary) -> String {
-    let mut out = String::from("run_id,cell,seed,finished,episodes,overall_average_return\n");
+    let mut out = String::from("run_id,cell,seed,finished,episodes,overall_average_return,final_return\n");
     for (p, r) in plan.runs.iter().zip(&s.runs) {
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{}",
             p.run_id,
             plan.cells[p.cell].key,
             p.seed,
             u8::from(r.finished),
             r.episodes,
-            num(r.overall)
+            num(r.overall),
+            num(r.final_return)
         );
     }
     out
@@ -256,6 +287,12 @@ mod tests {
         // Two slices of 200 steps: (−10·2)/2 = −10 (steps 100, 200) and (−4 + 6)/4 = 0.5.
         let c = binned_curve(&rows, 400.0, 2);
         assert!((c[0] - -10.0).abs() < 1e-12 && (c[1] - 0.5).abs() < 1e-12, "{c:?}");
+        // The last half of a 400-step budget: updates at 300 and 400, (−4 + 6)/4 = 0.5;
+        // the last quarter: the update at 400 only, 2.
+        let f = final_return(&rows, 400.0, 0.5).expect("episodes ended");
+        assert!((f - 0.5).abs() < 1e-12, "{f}");
+        assert_eq!(final_return(&rows, 400.0, 0.25), Some(2.0));
+        assert_eq!(final_return(&rows[..1], 400.0, 1.0), None);
     }
 
     #[test]
