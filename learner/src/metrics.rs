@@ -95,7 +95,11 @@ fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> TrainEr
     move |source| TrainError::Io { what, path, source }
 }
 
-/// The commit the binary runs from (`git rev-parse HEAD`, with `-dirty` when the tree has changes).
+/// The commit this binary was built from (`-dirty` when the tree had changes then).
+pub const BUILD_GIT_HASH: &str = env!("DTPPO_BUILD_GIT_HASH");
+
+/// The commit of the working tree the binary runs in (`git rev-parse HEAD`, with `-dirty`
+/// when the tree has changes); it differs from [`BUILD_GIT_HASH`] when the tree moved on.
 pub fn git_hash() -> String {
     let out = std::process::Command::new("git").args(["rev-parse", "HEAD"]).output();
     let Ok(out) = out else { return "unknown".into() };
@@ -120,7 +124,8 @@ impl RunFiles {
         write_bytes_atomic(&cfg_path, r.config.to_toml().as_bytes()).map_err(io("write", &cfg_path))?;
         let meta = serde_json::json!({
             "run_id": run_id,
-            "git_hash": git_hash(),
+            "git_hash": BUILD_GIT_HASH,
+            "worktree_git_hash": git_hash(),
             "config_hash": format!("{:016x}", r.config_hash),
             "resolved": r,
             "command": std::env::args().collect::<Vec<_>>(),
@@ -154,7 +159,7 @@ impl RunFiles {
             Ok(Mutex::new(BufWriter::new(f)))
         };
         let resumes = dir.join("resumes.jsonl");
-        let line = serde_json::json!({"from_update": update, "git_hash": git_hash(), "command": std::env::args().collect::<Vec<_>>()});
+        let line = serde_json::json!({"from_update": update, "git_hash": BUILD_GIT_HASH, "worktree_git_hash": git_hash(), "command": std::env::args().collect::<Vec<_>>()});
         let mut f =
             std::fs::OpenOptions::new().create(true).append(true).open(&resumes).map_err(io("open", &resumes))?;
         writeln!(f, "{line}").map_err(io("write", &resumes))?;

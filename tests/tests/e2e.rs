@@ -92,6 +92,15 @@ fn uneven_shares_at_a_small_cycle_time() {
     assert!(out.status.success(), "learner failed: {}", String::from_utf8_lossy(&out.stderr));
     let m = meta(&s.run_dir());
     assert_eq!(m["resolved"]["hp"]["batch_size"], 1204);
+    // The commit the learner was built from (this checkout's HEAD when it was built).
+    let head =
+        std::process::Command::new("git").args(["rev-parse", "HEAD"]).current_dir(dtppo_tests::repo_root()).output();
+    if let Some(head) = head.ok().filter(|o| o.status.success()) {
+        let head = String::from_utf8_lossy(&head.stdout).trim().to_owned();
+        let built = m["git_hash"].as_str().expect("git_hash in meta.json");
+        assert!(built.starts_with(&head), "meta.json git_hash {built} is not HEAD {head}");
+        assert!(m["worktree_git_hash"].as_str().is_some_and(|w| w.starts_with(&head)));
+    }
     check_run(&s, 3);
 }
 

@@ -304,7 +304,8 @@ fn write_sweep_json(dir: &Path, spec: &Spec, plan: &Plan, o: &SweepOptions) -> R
     let v = serde_json::json!({
         "spec_file": o.spec.display().to_string(),
         "preset": plan.preset,
-        "git_hash": crate::metrics::git_hash(),
+        "git_hash": crate::metrics::BUILD_GIT_HASH,
+        "worktree_git_hash": crate::metrics::git_hash(),
         "command": std::env::args().collect::<Vec<_>>(),
         "jobs": o.jobs,
         "spec": spec,

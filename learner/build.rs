@@ -1,0 +1,27 @@
+//! Records the commit the binary is built from, so a run's `meta.json` names the code that
+//! actually ran (the working tree may have moved on since the build).
+
+use std::process::Command;
+
+fn git(args: &[&str]) -> Option<String> {
+    let out = Command::new("git").args(args).output().ok()?;
+    out.status.success().then(|| String::from_utf8_lossy(&out.stdout).trim().to_owned())
+}
+
+fn main() {
+    // Rerun when the commit, the index or any source of the workspace changes.
+    for p in ["../.git/HEAD", "../.git/index", "../Cargo.lock", "src", "../common/src", "../actor/src"] {
+        println!("cargo:rerun-if-changed={p}");
+    }
+    if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"]) {
+        println!("cargo:rerun-if-changed=../.git/{r}");
+    }
+    let hash = match git(&["rev-parse", "HEAD"]) {
+        Some(h) => {
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            if dirty { format!("{h}-dirty") } else { h }
+        }
+        None => "unknown".to_owned(),
+    };
+    println!("cargo:rustc-env=DTPPO_BUILD_GIT_HASH={hash}");
+}
