@@ -25,6 +25,9 @@ pub struct Series {
     pub points: Vec<(f64, f64, f64)>,
     /// Points circled (e.g. the default b).
     pub marks: Vec<(f64, f64)>,
+    /// Palette index; `None` takes the series' position. Lines per δt use the δt's place in
+    /// 2, 4, 8, … ms so that a δt has the same colour in every figure.
+    pub colour: Option<usize>,
 }
 
 /// A figure: axes and lines.
@@ -143,7 +146,7 @@ where
     }
     mesh.draw().map_err(e)?;
     for (k, s) in fig.series.iter().enumerate() {
-        let c = COLOURS[k % COLOURS.len()];
+        let c = COLOURS[s.colour.unwrap_or(k) % COLOURS.len()];
         let pts: Vec<(f64, f64, f64)> =
             s.points.iter().filter(|p| p.1.is_finite()).map(|&(x, m, se)| (tx(x), m, se)).collect();
         let band: Vec<(f64, f64)> = pts
@@ -172,7 +175,7 @@ where
     if text && !fig.series.is_empty() {
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
+            .position(legend_corner(fig, tx, (x0, x1), (y0, y1)))
             .label_font(("sans-serif", 15))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
@@ -180,6 +183,29 @@ where
             .map_err(e)?;
     }
     root.present().map_err(e)
+}
+
+/// The corner whose quarter of the plot holds the fewest points and bands, for the legend
+/// (ties: lower right, upper right, lower left, upper left).
+fn legend_corner(fig: &Figure, tx: impl Fn(f64) -> f64, xs: (f64, f64), ys: (f64, f64)) -> SeriesLabelPosition {
+    let mut count = [0usize; 4]; // lower right, upper right, lower left, upper left
+    for s in &fig.series {
+        for &(x, m, se) in s.points.iter().filter(|p| p.1.is_finite()) {
+            let u = (tx(x) - xs.0) / (xs.1 - xs.0);
+            let se = if se.is_finite() { se } else { 0.0 };
+            for y in [m - se, m, m + se] {
+                let v = (y - ys.0) / (ys.1 - ys.0);
+                let (right, upper) = (u >= 0.5, v >= 0.5);
+                count[usize::from(!right) * 2 + usize::from(upper)] += 1;
+            }
+        }
+    }
+    match (0..4).min_by_key(|&i| count[i]).unwrap_or(0) {
+        0 => SeriesLabelPosition::LowerRight,
+        1 => SeriesLabelPosition::UpperRight,
+        2 => SeriesLabelPosition::LowerLeft,
+        _ => SeriesLabelPosition::UpperLeft,
+    }
 }
 
 /// Which cell attributes vary across the sweep: (task, δt, scheme, b, m).
@@ -205,6 +231,12 @@ fn label(c: &Cell, which: [bool; 5]) -> String {
     ];
     let v: Vec<String> = parts.into_iter().zip(which).filter(|(_, w)| *w).map(|(p, _)| p).collect();
     if v.is_empty() { "all runs".into() } else { v.join(", ") }
+}
+
+/// A fixed colour for a line that stands for one δt (only δt, not task or scheme, varies
+/// between lines): δt = 2 ms is 0, 4 ms 1, … 64 ms 5.
+fn dt_colour(c: &Cell, which: [bool; 5]) -> Option<usize> {
+    (which[1] && !which[0] && !which[2]).then(|| (c.cycle_time_ms.max(1.0).log2().round() as usize).saturating_sub(1))
 }
 
 /// Groups cells into lines by `key`, keeping first-seen order.
@@ -240,7 +272,12 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
             log_x: false,
             series: cells
                 .iter()
-                .map(|c| Series { label: label(&c.cell, v), points: c.curve.clone(), marks: vec![] })
+                .map(|c| Series {
+                    label: label(&c.cell, v),
+                    points: c.curve.clone(),
+                    marks: vec![],
+                    colour: dt_colour(&c.cell, v),
+                })
                 .collect(),
         },
         FigureKind::VsDt => Figure {
@@ -254,6 +291,7 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
                     label,
                     points: sorted(g.iter().map(|c| (c.cell.cycle_time_ms, c.mean, c.se)).collect()),
                     marks: vec![],
+                    colour: None,
                 })
                 .collect(),
         },
@@ -279,11 +317,17 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
                     }
                 }
                 let dl = default_b.map_or("default b, m".to_owned(), |b| format!("default b = {b}"));
-                series.push(Series { label: format!("{prefix}{dl}"), points: sorted(def), marks: vec![] });
+                series.push(Series {
+                    label: format!("{prefix}{dl}"),
+                    points: sorted(def),
+                    marks: vec![],
+                    colour: None,
+                });
                 series.push(Series {
                     label: format!("{prefix}tuned b, m (best per δt)"),
                     points: sorted(tuned),
                     marks: vec![],
+                    colour: None,
                 });
             }
             Figure { title, x_label: "δt (ms)".into(), y_label: overall, log_x: true, series }
@@ -300,7 +344,8 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
                     let marks = f.mark_batch_time_s.map_or(vec![], |t| {
                         points.iter().filter(|p| (p.0 - t).abs() <= 0.02 * t).map(|p| (p.0, p.1)).collect()
                     });
-                    Series { label, points, marks }
+                    let colour = dt_colour(&g[0].cell, v);
+                    Series { label, points, marks, colour }
                 })
                 .collect(),
         },
@@ -349,6 +394,25 @@ mod tests {
     }
 
     #[test]
+    fn legend_goes_to_the_emptiest_corner() {
+        let line = |points: Vec<(f64, f64, f64)>| Series { label: "l".into(), points, marks: vec![], colour: None };
+        let fig = |series| Figure {
+            title: String::new(),
+            x_label: String::new(),
+            y_label: String::new(),
+            log_x: false,
+            series,
+        };
+        let at = |f: &Figure| legend_corner(f, |x| x, (0.0, 1.0), (0.0, 1.0));
+        // Falling from upper left to lower right: the upper right is empty.
+        let falling = fig(vec![line(vec![(0.1, 0.9, 0.0), (0.5, 0.45, 0.0), (0.9, 0.1, 0.0)])]);
+        assert!(matches!(at(&falling), SeriesLabelPosition::UpperRight));
+        // Rising, all in the upper half: lower right.
+        let rising = fig(vec![line(vec![(0.1, 0.6, 0.0), (0.9, 0.9, 0.0)])]);
+        assert!(matches!(at(&rising), SeriesLabelPosition::LowerRight));
+    }
+
+    #[test]
     fn tuned_line_is_the_best_b_per_dt_and_default_the_named_b() {
         let s = spec(
             "vs-dt-tuned",
@@ -379,6 +443,8 @@ mod tests {
         assert_eq!(f.series[0].marks, vec![(32.0, 1.0)]);
         assert_eq!(f.series[1].label, "δt = 32 ms");
         assert_eq!(f.series[1].marks, vec![(32.0, 3.0)]);
+        // δt 8 and 32 ms keep the colours they have beside 2, 4, 16 and 64 ms.
+        assert_eq!((f.series[0].colour, f.series[1].colour), (Some(2), Some(4)));
         // Each δt's batch time is δt·b_δt: the same T on both lines.
         assert_eq!(f.series[1].points.iter().map(|p| p.0).collect::<Vec<_>>(), vec![8.0, 32.0]);
     }
