@@ -111,6 +111,21 @@ impl FlatPolicy {
         &self.weights[self.layout.log_std..self.layout.log_std + self.shape.act_dim]
     }
 
+    /// Log-density of each row of `actions` (`[n, act]`) at the matching row of `obs`
+    /// (`[n, obs]`) under this policy.
+    pub fn log_probs(&self, obs: &[f32], actions: &[f32]) -> Vec<f32> {
+        let (o, a) = (self.shape.obs_dim, self.shape.act_dim);
+        debug_assert_eq!(obs.len() / o, actions.len() / a);
+        let mut mean = [0f32; MAX_ACT];
+        obs.chunks_exact(o)
+            .zip(actions.chunks_exact(a))
+            .map(|(x, act)| {
+                self.mean(x, &mut mean);
+                gaussian_log_prob(act, &mean[..a], self.log_std())
+            })
+            .collect()
+    }
+
     /// Gaussian mean for `obs`, written into `mean[..act_dim]`.
     pub fn mean(&self, obs: &[f32], mean: &mut [f32]) {
         let [h1n, h2n] = HIDDEN;

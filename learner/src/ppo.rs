@@ -605,7 +605,7 @@ impl Ppo {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::policy::{FlatPolicy, MAX_ACT, gaussian_log_prob};
+    use common::policy::{FlatPolicy, MAX_ACT};
 
     fn cfg(obs_dim: usize, act_dim: usize, m: usize, seed: u64) -> PpoConfig {
         PpoConfig::paper(obs_dim, act_dim, m, seed)
@@ -623,13 +623,7 @@ mod tests {
         let obs = noise(b * o, seed);
         let actions = noise(b * a, seed + 1);
         let fp = FlatPolicy::new(ppo.policy_shape(), ppo.policy_flat()).expect("shape matches");
-        let mut mean = [0f32; MAX_ACT];
-        let log_probs = (0..b)
-            .map(|i| {
-                fp.mean(&obs[i * o..(i + 1) * o], &mut mean);
-                gaussian_log_prob(&actions[i * a..(i + 1) * a], &mean[..a], fp.log_std())
-            })
-            .collect();
+        let log_probs = fp.log_probs(&obs, &actions);
         let advantages = noise(b, seed + 2);
         let returns = noise(b, seed + 3);
         Batch { obs, actions, log_probs, advantages, returns }
@@ -718,14 +712,7 @@ mod tests {
         let adv = normalize_advantages(&noise(n, 25));
         let ret = noise(n, 26);
 
-        let fp = FlatPolicy::new(ppo.policy_shape(), w.clone()).expect("shape matches");
-        let mut mean = [0f32; MAX_ACT];
-        let new: Vec<f32> = (0..n)
-            .map(|i| {
-                fp.mean(&obs[i * o..(i + 1) * o], &mut mean);
-                gaussian_log_prob(&act[i * a..(i + 1) * a], &mean[..a], fp.log_std())
-            })
-            .collect();
+        let new = FlatPolicy::new(ppo.policy_shape(), w.clone()).expect("shape matches").log_probs(&obs, &act);
         let values = ppo.values(&obs);
         let r = ppo_loss_terms(&new, &old, &adv, &values, &ret, 0.2);
         assert!(r.clipfrac > 0.0 && r.clipfrac < 1.0, "test should exercise both branches: {r:?}");
@@ -852,14 +839,8 @@ mod tests {
         }
         let lp = |ppo: &Ppo| -> f32 {
             let fp = FlatPolicy::new(ppo.policy_shape(), ppo.policy_flat()).expect("shape matches");
-            let mut mean = [0f32; MAX_ACT];
-            (0..b)
-                .filter(|&i| batch.actions[i * a] > 0.0)
-                .map(|i| {
-                    fp.mean(&batch.obs[i * o..(i + 1) * o], &mut mean);
-                    gaussian_log_prob(&batch.actions[i * a..(i + 1) * a], &mean[..a], fp.log_std())
-                })
-                .sum()
+            let lps = fp.log_probs(&batch.obs, &batch.actions);
+            (0..b).filter(|&i| batch.actions[i * a] > 0.0).map(|i| lps[i]).sum()
         };
         let before = lp(&ppo);
         let s = ppo.update(&batch);

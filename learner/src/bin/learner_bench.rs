@@ -13,7 +13,7 @@
 use clap::Parser;
 use common::config::Task;
 use common::hparams::{BaseHyperParams, Scheme, scale};
-use common::policy::{FlatPolicy, MAX_ACT, gaussian_log_prob};
+use common::policy::FlatPolicy;
 use learner::ppo::{Batch, Ppo, PpoConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -66,13 +66,7 @@ fn random_batch(ppo: &Ppo, b: usize, seed: u64) -> Batch {
     let advantages = noise(b, 1.0);
     let returns = noise(b, 1.0);
     let fp = FlatPolicy::new(shape, ppo.policy_flat()).expect("the learner's policy should fit its own shape");
-    let mut mean = [0f32; MAX_ACT];
-    let log_probs = (0..b)
-        .map(|i| {
-            fp.mean(&obs[i * o..(i + 1) * o], &mut mean);
-            gaussian_log_prob(&actions[i * a..(i + 1) * a], &mean[..a], fp.log_std())
-        })
-        .collect();
+    let log_probs = fp.log_probs(&obs, &actions);
     Batch { obs, actions, log_probs, advantages, returns }
 }
 
