@@ -287,6 +287,7 @@ fn the_same_seed_reproduces_the_run_exactly_and_another_seed_does_not() {
 #[test]
 fn malformed_samples_are_rejected_and_counted_without_harm() {
     use common::wire::{self, Capacity, RolloutHeader, ServiceNames, Transition, WIRE_VERSION};
+    use iceoryx2::prelude::PortFactory as _;
     let s = Scratch::new("rogue");
     let mut c = learner_run(&s, &["--total-physics-steps", "640000"]);
     c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
@@ -295,9 +296,11 @@ fn malformed_samples_are_rejected_and_counted_without_harm() {
     let node = wire::node(&s.run_id, "rogue").expect("node");
     let names = ServiceNames::new(&s.run_id);
     let start = std::time::Instant::now();
+    // The service can exist a moment before the learner's subscriber does; wait for it.
     let service = loop {
         if s.run_dir().join("metrics.csv").exists()
             && let Ok(svc) = wire::rollout_service(&node, &names, Capacity { actors: 2 })
+            && svc.dynamic_config().number_of_subscribers() > 0
         {
             break svc;
         }
