@@ -224,7 +224,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     let env_rng = ChaCha8Rng::seed_from_u64(seed);
     let mut noise_rng = ChaCha8Rng::seed_from_u64(seed);
     noise_rng.set_stream(1);
-    let environment = env::make(cfg.task, cfg.physics_dt_ms as f32 / 1000.0)?;
+    let environment = env::make(cfg.task, cfg.physics_dt_ms as f32 / 1000.0, cfg.dynamics)?;
     let mut stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, env_rng);
     let zeros = vec![0f32; shape.flat_len()];
     let policy = FlatPolicy::new(shape, zeros).ok_or_else(|| ActorError::Mismatch("policy shape".into()))?;
@@ -366,7 +366,7 @@ pub fn incarnation_id() -> u64 {
 /// Runs an environment without the learner: a policy (or random / zero actions) for a
 /// number of episodes; returns each episode's undiscounted return.
 pub fn evaluate(r: &Resolved, policy: EvalPolicy, episodes: usize, seed: u64) -> Result<Vec<f64>, ActorError> {
-    let environment = env::make(r.config.task, r.config.physics_dt_ms as f32 / 1000.0)?;
+    let environment = env::make(r.config.task, r.config.physics_dt_ms as f32 / 1000.0, r.config.dynamics)?;
     let mut stepper =
         Repeated::new(environment, r.action_repeat, r.episode_physics_steps, ChaCha8Rng::seed_from_u64(seed));
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -1,6 +1,6 @@
 //! Builds the environment of a configured task.
 
-use common::config::Task;
+use common::config::{Dynamics, Task};
 
 use crate::env::{Env, PhysicsStep, double_pendulum::DoublePendulum, reacher::Reacher};
 
@@ -12,11 +12,12 @@ pub enum EnvError {
     Unsupported(&'static str),
 }
 
-/// The environment of `task` stepped at `physics_dt_s` seconds.
-pub fn make(task: Task, physics_dt_s: f32) -> Result<Box<dyn Env>, EnvError> {
+/// The environment of `task` stepped at `physics_dt_s` seconds, with the mechanical model
+/// `dynamics` (see [`Dynamics`]).
+pub fn make(task: Task, physics_dt_s: f32, dynamics: Dynamics) -> Result<Box<dyn Env>, EnvError> {
     match task {
-        Task::Reacher => Ok(Box::new(Reacher::new(physics_dt_s))),
-        Task::DoublePendulum => Ok(Box::new(DoublePendulum::new(physics_dt_s))),
+        Task::Reacher => Ok(Box::new(Reacher::with_dynamics(physics_dt_s, dynamics))),
+        Task::DoublePendulum => Ok(Box::new(DoublePendulum::with_dynamics(physics_dt_s, dynamics))),
         Task::UrReacher2 => Err(EnvError::Unsupported(task.name())),
     }
 }

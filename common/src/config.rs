@@ -63,6 +63,53 @@ pub enum Truncation {
     Paper,
 }
 
+/// How a batch is collected: dtppo's default or the paper's authors' rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "kebab-case")]
+pub enum Protocol {
+    /// dtppo's default: every update takes exactly b_δt transitions, split over the actors;
+    /// episodes continue across batches, nothing is discarded.
+    #[default]
+    ExactBatch,
+    /// The authors' code (`ppo-defaults.md`, "when to update"): one environment collects until
+    /// the first episode end after the buffer holds ≥ b_δt transitions; the first b_δt are
+    /// trained on and the surplus is discarded (its physics steps still count against the
+    /// budget); every batch starts a fresh episode. Needs `actors = 1`.
+    Paper,
+}
+
+impl Protocol {
+    /// The name used in configs and flags.
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::ExactBatch => "exact-batch",
+            Protocol::Paper => "paper",
+        }
+    }
+}
+
+/// Which mechanical model the simulated tasks use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "kebab-case")]
+pub enum Dynamics {
+    /// The geometry of `environments.md`: exact capsule inertias, no damping (dtppo's default).
+    #[default]
+    Geometry,
+    /// What PyBullet 3.2.7 simulates for the paper (`pybullet-model.md`): Bullet's bounding-box
+    /// capsule inertia and btMultiBody's default link damping (0.04 linear + quadratic).
+    Pybullet,
+}
+
+impl Dynamics {
+    /// The name used in configs and flags.
+    pub fn name(self) -> &'static str {
+        match self {
+            Dynamics::Geometry => "geometry",
+            Dynamics::Pybullet => "pybullet",
+        }
+    }
+}
+
 /// One training run's configuration, as written in `configs/*.toml`.
 ///
 /// Field names are also the flag names (`--cycle-time-ms` sets `cycle_time_ms`).
@@ -99,6 +146,12 @@ pub struct RunConfig {
     pub vf_coef: f64,
     /// Time-limit handling: bootstrap (default) or paper (treated as terminal).
     pub truncation: Truncation,
+    /// Batch collection: exact-batch (default) or paper (the authors' update rule, one actor).
+    #[serde(default)]
+    pub protocol: Protocol,
+    /// Mechanical model of the simulated tasks: geometry (default) or pybullet (the paper's engine).
+    #[serde(default)]
+    pub dynamics: Dynamics,
     /// Number of actor processes.
     pub actors: usize,
     /// Training budget in physics steps (the paper: 10 M).
@@ -108,7 +161,7 @@ pub struct RunConfig {
 }
 
 /// Every key of [`RunConfig`], in declaration order.
-pub const KEYS: [&str; 18] = [
+pub const KEYS: [&str; 20] = [
     "task",
     "physics_dt_ms",
     "cycle_time_ms",
@@ -124,6 +177,8 @@ pub const KEYS: [&str; 18] = [
     "clip_coef",
     "vf_coef",
     "truncation",
+    "protocol",
+    "dynamics",
     "actors",
     "total_physics_steps",
     "seed",
@@ -303,6 +358,13 @@ impl RunConfig {
                 format!("at most the resolved batch size b_δt = {} (each actor needs a share)", hp.batch_size),
             ));
         }
+        if self.protocol == Protocol::Paper && self.actors != 1 {
+            return Err(invalid(
+                "actors",
+                self.actors,
+                "1 with protocol = \"paper\" (the authors collect with one environment; use protocol = \"exact-batch\" for several actors)",
+            ));
+        }
         let physics_per_update = (hp.batch_size * action_repeat) as u64;
         let total_updates = self.total_physics_steps.div_ceil(physics_per_update);
         Ok(Resolved {
@@ -336,7 +398,9 @@ pub struct Resolved {
     pub obs_dim: usize,
     /// Action size.
     pub act_dim: usize,
-    /// Updates until the budget is spent: ceil(budget / (b_δt · k)).
+    /// Updates until the budget is spent: ceil(budget / (b_δt · k)). Exact under
+    /// `protocol = "exact-batch"`; under `"paper"` an upper bound (discarded surplus and
+    /// fresh episodes spend the budget sooner), and the run stops when the budget is spent.
     pub total_updates: u64,
     /// [`RunConfig::hash`] of the config.
     pub config_hash: u64,
@@ -367,9 +431,17 @@ impl Resolved {
             ("epochs", c.epochs.to_string()),
             ("learning_rate", c.learning_rate.to_string()),
             ("truncation", format!("{:?}", c.truncation).to_lowercase()),
+            ("protocol", c.protocol.name().to_owned()),
+            ("dynamics", c.dynamics.name().to_owned()),
             ("actors", c.actors.to_string()),
             ("total_physics_steps", c.total_physics_steps.to_string()),
-            ("updates", self.total_updates.to_string()),
+            (
+                "updates",
+                match c.protocol {
+                    Protocol::ExactBatch => self.total_updates.to_string(),
+                    Protocol::Paper => format!("≤ {} (until the budget is spent)", self.total_updates),
+                },
+            ),
             ("seed", c.seed.to_string()),
         ]
     }
@@ -513,6 +585,21 @@ mod tests {
             ("unknown task", replace("task", "\"cartpole\""), vec!["cartpole", "reacher", "double-pendulum"]),
             ("unknown scheme", replace("scheme", "\"aware\""), vec!["aware", "dt-aware", "dt-aware-always-exp"]),
             ("unknown truncation", replace("truncation", "\"drop\""), vec!["drop", "bootstrap", "paper"]),
+            (
+                "unknown protocol",
+                format!("{base}\nprotocol = \"sb3\"\n"),
+                vec!["sb3", "exact-batch", "paper"],
+            ),
+            (
+                "unknown dynamics",
+                format!("{base}\ndynamics = \"mujoco\"\n"),
+                vec!["mujoco", "geometry", "pybullet"],
+            ),
+            (
+                "paper protocol with two actors",
+                format!("{base}\nprotocol = \"paper\"\n"),
+                vec!["actors", "2", "protocol = \"paper\""],
+            ),
             ("zero batch", replace("batch_size", "0"), vec!["batch_size", "0", "≥ 1"]),
             ("zero epochs", replace("epochs", "0"), vec!["epochs", "0", "≥ 1"]),
             ("negative learning rate", replace("learning_rate", "-0.1"), vec!["learning_rate", "-0.1", "> 0"]),

@@ -95,6 +95,12 @@ pub struct ConfigArgs {
     /// Time-limit handling: bootstrap or paper.
     #[arg(long)]
     pub truncation: Option<String>,
+    /// Batch collection: exact-batch (dtppo's default) or paper (the authors' rule, one actor).
+    #[arg(long)]
+    pub protocol: Option<String>,
+    /// Mechanical model: geometry (dtppo's default) or pybullet (the paper's engine).
+    #[arg(long)]
+    pub dynamics: Option<String>,
     /// Actor processes.
     #[arg(long)]
     pub actors: Option<i64>,
@@ -126,6 +132,8 @@ impl ConfigArgs {
             epochs,
             learning_rate,
             truncation,
+            protocol,
+            dynamics,
             actors,
             total_physics_steps,
             seed,
@@ -144,6 +152,8 @@ impl ConfigArgs {
             && epochs.is_none()
             && learning_rate.is_none()
             && truncation.is_none()
+            && protocol.is_none()
+            && dynamics.is_none()
             && actors.is_none()
             && total_physics_steps.is_none()
             && seed.is_none()
@@ -170,6 +180,8 @@ impl ConfigArgs {
         o.set("epochs", self.epochs);
         o.set("learning_rate", self.learning_rate);
         o.set("truncation", self.truncation.clone());
+        o.set("protocol", self.protocol.clone());
+        o.set("dynamics", self.dynamics.clone());
         o.set("actors", self.actors);
         o.set("total_physics_steps", self.total_physics_steps);
         o.set("seed", self.seed);

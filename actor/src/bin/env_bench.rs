@@ -111,7 +111,7 @@ fn measure(
     seconds: f64,
     seed: u64,
 ) -> Result<f64, EnvError> {
-    let env = make(task, dt)?;
+    let env = make(task, dt, common::config::Dynamics::Geometry)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
     let shape = PolicyShape { obs_dim, act_dim };

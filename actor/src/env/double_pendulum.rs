@@ -359,6 +359,12 @@ pub struct DoublePendulum {
 }
 
 impl DoublePendulum {
+    /// The task with the mechanical model `dynamics` (placeholder: the PyBullet model is being built).
+    pub fn with_dynamics(physics_dt_s: f32, dynamics: common::config::Dynamics) -> DoublePendulum {
+        let _ = dynamics;
+        DoublePendulum::new(physics_dt_s)
+    }
+
     /// Creates the task with the given physics step (paper: 0.004 s), upright and at rest until
     /// the first [`Env::reset`].
     pub fn new(physics_dt_s: f32) -> DoublePendulum {

@@ -50,7 +50,7 @@ mod tests {
         // As `run::run` seeds each actor's environment: from `actor_seed(run seed, actor id)`.
         for (task, dt) in [(Task::Reacher, 0.002), (Task::DoublePendulum, 0.004)] {
             let first = |actor: usize| {
-                let env = make(task, dt).expect("simulated task");
+                let env = make(task, dt, common::config::Dynamics::Geometry).expect("simulated task");
                 let stepper = Repeated::new(env, 8, 1200, ChaCha8Rng::seed_from_u64(actor_seed(1, actor)));
                 stepper.obs().to_vec()
             };

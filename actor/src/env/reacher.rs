@@ -346,6 +346,12 @@ pub struct Reacher {
 }
 
 impl Reacher {
+    /// The task with the mechanical model `dynamics` (placeholder: the PyBullet model is being built).
+    pub fn with_dynamics(physics_dt_s: f32, dynamics: common::config::Dynamics) -> Reacher {
+        let _ = dynamics;
+        Reacher::new(physics_dt_s)
+    }
+
     /// Creates the task with the given physics step (paper: 0.002 s), in a fixed pose (joints 0,
     /// target at the origin) until the first [`Env::reset`].
     pub fn new(physics_dt_s: f32) -> Reacher {

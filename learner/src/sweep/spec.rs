@@ -127,6 +127,10 @@ pub struct Preset {
     /// Axis overrides for this preset.
     #[serde(default)]
     pub grid: Grid,
+    /// Extra config keys for this preset's runs, over the spec's `set` (the paper presets
+    /// set `protocol`, `dynamics` and `truncation` here).
+    #[serde(default)]
+    pub set: BTreeMap<String, toml::Value>,
 }
 
 fn one() -> u64 {
@@ -359,6 +363,11 @@ impl Spec {
             push(&mut o, "actors", toml::Value::Integer(clamp_i64(a as u64)));
         }
         for (k, v) in &self.set {
+            if !p.set.contains_key(k) {
+                push(&mut o, k, v.clone());
+            }
+        }
+        for (k, v) in &p.set {
             push(&mut o, k, v.clone());
         }
         // b and m need δt0 from the file first.
