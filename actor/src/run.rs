@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::config::{Resolved, RunConfig, actor_seed};
+use common::config::{Protocol, Resolved, RunConfig, actor_seed};
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape, gaussian_log_prob};
 use common::wire::{
     self, Capacity, FLAG_TERMINATED, FLAG_TRUNCATED, MAX_OBS, RolloutHeader, ServiceNames, Transition,
@@ -124,9 +124,15 @@ impl Sampler {
     }
 }
 
-/// Steps `stepper` with the policy for one share, writing each transition in place into
-/// `slots` and the share's episode statistics into `header`.
-fn collect<'a, E: crate::env::Env>(
+/// Collects one share into `slots` and sets the header's episode statistics, bootstrap
+/// observation and (under `protocol = "paper"`) the discarded surplus.
+///
+/// Under `"paper"` the actor then goes on stepping with the same policy until the episode
+/// that was running at the end of the share ends, and throws those transitions away, as the
+/// authors' code does: the next share starts a fresh episode. An episode that ends in the
+/// surplus still counts in the episode statistics (it was played); its physics steps are
+/// reported so the learner counts them against the budget.
+fn collect_share<'a, E: crate::env::Env>(
     stepper: &mut Repeated<E>,
     sampler: &mut Sampler,
     r: &Resolved,
@@ -134,7 +140,43 @@ fn collect<'a, E: crate::env::Env>(
     header: &mut RolloutHeader,
     slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
 ) {
+    let ended = collect(stepper, sampler, r, next_index, header, slots);
+    // The last kept transition bootstraps from its own next observation (not, as in the
+    // authors' code, from the buffer's last one: see ppo-defaults.md).
+    header.bootstrap_obs = [0.0; MAX_OBS];
+    header.bootstrap_obs[..r.obs_dim].copy_from_slice(stepper.obs());
+    if r.config.protocol == Protocol::Paper && !ended {
+        let mut action = [0f32; MAX_ACT];
+        let mut final_obs = [0f32; MAX_OBS];
+        loop {
+            sampler.sample(stepper.obs(), &mut action);
+            let (step, end) = stepper.step(&action[..r.act_dim], &mut final_obs);
+            header.discarded_transitions += 1;
+            header.discarded_physics_steps += u64::from(step.physics_steps);
+            if let Some(e) = end {
+                header.episodes += 1;
+                header.episode_return_sum += e.episode_return;
+                header.episode_length_sum += e.physics_steps;
+                break;
+            }
+        }
+    }
+    header.nonfinite_resets = stepper.nonfinite_resets();
+}
+
+/// Steps `stepper` with the policy for one share, writing each transition in place into
+/// `slots` and the share's episode statistics into `header`. Returns whether the share's
+/// last transition ended an episode.
+fn collect<'a, E: crate::env::Env>(
+    stepper: &mut Repeated<E>,
+    sampler: &mut Sampler,
+    r: &Resolved,
+    next_index: &mut u64,
+    header: &mut RolloutHeader,
+    slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
+) -> bool {
     let mut final_obs = [0f32; MAX_OBS];
+    let mut ended = false;
     for slot in slots {
         let mut t = Transition { index: *next_index, ..Transition::default() };
         *next_index += 1;
@@ -147,6 +189,7 @@ fn collect<'a, E: crate::env::Env>(
         if step.truncated {
             t.final_obs = final_obs;
         }
+        ended = end.is_some();
         if let Some(e) = end {
             header.episodes += 1;
             header.episode_return_sum += e.episode_return;
@@ -154,6 +197,7 @@ fn collect<'a, E: crate::env::Env>(
         }
         slot.write(t);
     }
+    ended
 }
 
 /// Rebuilds the actor's state for a resumed run: collects (and discards) its shares for
@@ -180,7 +224,7 @@ fn replay<E: crate::env::Env>(
             return Err(ActorError::Replay(format!("version {v} has {} weights", rec.weights.len())));
         }
         let mut header = RolloutHeader::default();
-        collect(stepper, sampler, r, next_index, &mut header, scratch.iter_mut());
+        collect_share(stepper, sampler, r, next_index, &mut header, scratch.iter_mut());
     }
     tracing::info!(actor = args.actor_id, versions = args.replay_until, "replayed to resume");
     Ok(args.replay_until)
@@ -319,9 +363,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
             incarnation,
             ..RolloutHeader::default()
         };
-        collect(&mut stepper, &mut sampler, &r, &mut next_index, &mut header, sample.payload_mut().iter_mut());
-        header.bootstrap_obs[..r.obs_dim].copy_from_slice(stepper.obs());
-        header.nonfinite_resets = stepper.nonfinite_resets();
+        collect_share(&mut stepper, &mut sampler, &r, &mut next_index, &mut header, sample.payload_mut().iter_mut());
         *sample.user_header_mut() = header;
         // SAFETY: the loop above wrote every element of the slice.
         let sample = unsafe { sample.assume_init() };
@@ -418,4 +460,75 @@ pub enum EvalPolicy {
     Deterministic(FlatPolicy),
     /// Sampled from the policy, as in training.
     Stochastic(FlatPolicy),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::config::Overrides;
+
+    fn resolved(protocol: &str) -> Resolved {
+        let mut o = Overrides::default();
+        for kv in ["batch_size=200", "minibatch_size=50", "scheme=\"default\"", "actors=1"] {
+            o.set_raw(kv).expect("valid override");
+        }
+        o.set_raw(&format!("protocol=\"{protocol}\"")).expect("valid override");
+        RunConfig::from_toml_str(include_str!("../../configs/reacher.toml"), "test", &o)
+            .and_then(|c| c.resolve())
+            .expect("valid config")
+    }
+
+    fn actor_parts(r: &Resolved) -> (Repeated<Box<dyn crate::env::Env>>, Sampler) {
+        let env = env::make(r.config.task, 0.002, r.config.dynamics).expect("reacher");
+        let stepper = Repeated::new(env, r.action_repeat, r.episode_physics_steps, ChaCha8Rng::seed_from_u64(3));
+        let shape = PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
+        let weights: Vec<f32> = (0..shape.flat_len()).map(|i| ((i % 7) as f32 - 3.0) * 0.05).collect();
+        let policy = FlatPolicy::new(shape, weights).expect("shape fits");
+        (stepper, Sampler::new(policy, ChaCha8Rng::seed_from_u64(4)))
+    }
+
+    /// Under `protocol = "paper"` the share holds the first b transitions and the actor plays
+    /// the running episode to its end: checked against an independent stepper driven by the
+    /// same policy and noise for b + surplus agent steps.
+    #[test]
+    fn paper_share_plays_its_last_episode_out_and_discards_the_surplus() {
+        let r = resolved("paper");
+        // δt = 16 ms: an episode is 1200 / 8 = 150 transitions, so b = 200 ends inside the
+        // second episode, whose last 100 transitions are the surplus.
+        assert_eq!((r.hp.batch_size, r.action_repeat, r.episode_physics_steps), (200, 8, 1200));
+        let (mut stepper, mut sampler) = actor_parts(&r);
+        let mut slots = vec![std::mem::MaybeUninit::<Transition>::uninit(); 200];
+        let mut header = RolloutHeader::default();
+        let mut next = 0u64;
+        collect_share(&mut stepper, &mut sampler, &r, &mut next, &mut header, slots.iter_mut());
+        assert_eq!((header.discarded_transitions, header.discarded_physics_steps), (100, 800));
+        assert_eq!((header.episodes, header.episode_length_sum), (2, 2400), "both episodes ended and count");
+        assert_eq!(next, 200, "only kept transitions take indices");
+
+        let (mut reference, mut ref_sampler) = actor_parts(&r);
+        let (mut action, mut fin) = ([0f32; MAX_ACT], [0f32; MAX_OBS]);
+        for i in 0..300 {
+            if i == 200 {
+                assert_eq!(&header.bootstrap_obs[..r.obs_dim], reference.obs(), "bootstrap = obs after row 200");
+            }
+            ref_sampler.sample(reference.obs(), &mut action);
+            reference.step(&action[..r.act_dim], &mut fin);
+        }
+        assert_eq!(stepper.obs(), reference.obs(), "the next share starts the episode after the surplus");
+        // A fresh Reacher episode starts at rest: the velocity terms of the observation are 0.
+        assert_eq!((stepper.obs()[6], stepper.obs()[8]), (0.0, 0.0));
+    }
+
+    #[test]
+    fn exact_batch_share_discards_nothing_and_continues_the_episode() {
+        let r = resolved("exact-batch");
+        let (mut stepper, mut sampler) = actor_parts(&r);
+        let mut slots = vec![std::mem::MaybeUninit::<Transition>::uninit(); 200];
+        let mut header = RolloutHeader::default();
+        let mut next = 0u64;
+        collect_share(&mut stepper, &mut sampler, &r, &mut next, &mut header, slots.iter_mut());
+        assert_eq!((header.discarded_transitions, header.discarded_physics_steps, header.episodes), (0, 0, 1));
+        assert_eq!(&header.bootstrap_obs[..r.obs_dim], stepper.obs(), "the episode goes on from here");
+        assert_ne!(stepper.obs()[6], 0.0, "mid-episode, the arm moves");
+    }
 }

@@ -585,16 +585,8 @@ mod tests {
             ("unknown task", replace("task", "\"cartpole\""), vec!["cartpole", "reacher", "double-pendulum"]),
             ("unknown scheme", replace("scheme", "\"aware\""), vec!["aware", "dt-aware", "dt-aware-always-exp"]),
             ("unknown truncation", replace("truncation", "\"drop\""), vec!["drop", "bootstrap", "paper"]),
-            (
-                "unknown protocol",
-                format!("{base}\nprotocol = \"sb3\"\n"),
-                vec!["sb3", "exact-batch", "paper"],
-            ),
-            (
-                "unknown dynamics",
-                format!("{base}\ndynamics = \"mujoco\"\n"),
-                vec!["mujoco", "geometry", "pybullet"],
-            ),
+            ("unknown protocol", format!("{base}\nprotocol = \"sb3\"\n"), vec!["sb3", "exact-batch", "paper"]),
+            ("unknown dynamics", format!("{base}\ndynamics = \"mujoco\"\n"), vec!["mujoco", "geometry", "pybullet"]),
             (
                 "paper protocol with two actors",
                 format!("{base}\nprotocol = \"paper\"\n"),

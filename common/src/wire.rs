@@ -16,7 +16,7 @@ use crate::policy::MAX_ACT;
 pub const MAX_OBS: usize = 16;
 
 /// Wire format version; bumped on any layout change.
-pub const WIRE_VERSION: u32 = 1;
+pub const WIRE_VERSION: u32 = 2;
 
 /// `Transition::flags` bit: the episode ended in a terminal state (no bootstrap).
 pub const FLAG_TERMINATED: u32 = 1;
@@ -103,6 +103,11 @@ pub struct RolloutHeader {
     pub incarnation: u64,
     /// Episodes this actor reset because the environment produced NaN or infinity (total).
     pub nonfinite_resets: u64,
+    /// `protocol = "paper"`: transitions collected after the share until the episode ended,
+    /// and thrown away (the authors' surplus); 0 under `"exact-batch"`.
+    pub discarded_transitions: u64,
+    /// Physics steps of those discarded transitions (they count against the budget).
+    pub discarded_physics_steps: u64,
 }
 
 impl Default for RolloutHeader {
@@ -121,6 +126,8 @@ impl Default for RolloutHeader {
             bootstrap_obs: [0.0; MAX_OBS],
             incarnation: 0,
             nonfinite_resets: 0,
+            discarded_transitions: 0,
+            discarded_physics_steps: 0,
         }
     }
 }

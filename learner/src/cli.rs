@@ -385,6 +385,8 @@ pub fn hparams_report(r: &Resolved, json: bool) -> String {
             .map(|(s, h)| {
                 serde_json::json!({
                     "task": c.task.name(), "cycle_time_ms": c.cycle_time_ms, "ref_cycle_time_ms": c.ref_cycle_time_ms,
+                    "protocol": c.protocol.name(), "dynamics": c.dynamics.name(),
+                    "truncation": format!("{:?}", c.truncation).to_lowercase(),
                     "scheme": s.name(), "batch_size": h.batch_size, "minibatch_size": h.minibatch_size,
                     "num_minibatches": h.num_minibatches, "gamma": h.gamma, "gae_lambda": h.gae_lambda,
                 })
@@ -393,10 +395,13 @@ pub fn hparams_report(r: &Resolved, json: bool) -> String {
         format!("{}\n", serde_json::Value::Array(v))
     } else {
         let mut out = format!(
-            "task {}, δt = {} ms, δt0 = {} ms\n{:<22} {:>7} {:>7} {:>5} {:>10} {:>10}\n",
+            "task {}, δt = {} ms, δt0 = {} ms, protocol {}, dynamics {}, truncation {}\n{:<22} {:>7} {:>7} {:>5} {:>10} {:>10}\n",
             c.task.name(),
             c.cycle_time_ms,
             c.ref_cycle_time_ms,
+            c.protocol.name(),
+            c.dynamics.name(),
+            format!("{:?}", c.truncation).to_lowercase(),
             "scheme",
             "b",
             "m",

@@ -41,6 +41,22 @@ pub fn gae(
     (adv, ret)
 }
 
+/// V of the state after each transition of one share, the `next_values` that [`gae`] takes:
+/// `cutoff[t]` (V of the final observation) where transition `t` is a cut-off that
+/// bootstraps, else the next row's value inside the share, and `bootstrap` (V of the
+/// observation after the share's last transition) for the last row.
+pub fn next_values(values: &[f32], cutoff: &[Option<f32>], bootstrap: f32) -> Vec<f32> {
+    let n = values.len();
+    assert_eq!(cutoff.len(), n, "one cut-off entry per transition");
+    (0..n)
+        .map(|t| match cutoff[t] {
+            Some(v) => v,
+            None if t + 1 < n => values[t + 1],
+            None => bootstrap,
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -61,10 +61,13 @@ pub struct MetricsRow {
     /// Episodes reset by actors because of NaN/inf observations or rewards (sum of the
     /// latest totals reported by each actor).
     pub nonfinite_resets: u64,
+    /// `protocol = "paper"`: transitions collected and thrown away so far (the surplus past
+    /// b_δt of each batch's last episode); 0 under `"exact-batch"`.
+    pub discarded_transitions: u64,
 }
 
 /// Header line of `metrics.csv`.
-pub const METRICS_HEADER: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples,actor_restarts,nonfinite_resets,time/assemble_s,time/epochs_s,time/publish_s";
+pub const METRICS_HEADER: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples,actor_restarts,nonfinite_resets,time/assemble_s,time/epochs_s,time/publish_s,charts/discarded_transitions";
 
 /// One actor's share in one update, as recorded in `batches.csv`.
 #[derive(Debug, Clone)]
@@ -127,6 +130,9 @@ impl RunFiles {
             "git_hash": BUILD_GIT_HASH,
             "worktree_git_hash": git_hash(),
             "config_hash": format!("{:016x}", r.config_hash),
+            "protocol": r.config.protocol.name(),
+            "dynamics": r.config.dynamics.name(),
+            "truncation": format!("{:?}", r.config.truncation).to_lowercase(),
             "resolved": r,
             "command": std::env::args().collect::<Vec<_>>(),
         });
@@ -177,7 +183,7 @@ impl RunFiles {
         let mut w = self.metrics.lock().unwrap_or_else(|e| e.into_inner());
         writeln!(
             w,
-            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{},{},{},{:.5},{:.5},{:.6}",
+            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{},{},{},{:.5},{:.5},{:.6},{}",
             m.update,
             m.global_step,
             m.physics_steps,
@@ -200,7 +206,8 @@ impl RunFiles {
             m.nonfinite_resets,
             m.assemble_s,
             m.epochs_s,
-            m.publish_s
+            m.publish_s,
+            m.discarded_transitions
         )
         .and_then(|()| w.flush())
         .map_err(io("write", &p))

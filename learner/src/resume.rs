@@ -33,6 +33,9 @@ pub struct LearnerState {
     pub recent_returns: Vec<f64>,
     /// Rejected-sample counters.
     pub rejections: Rejections,
+    /// Transitions discarded so far (`protocol = "paper"`).
+    #[serde(default)]
+    pub discarded_transitions: u64,
     /// Seconds of training before this checkpoint (wall clock continues from here).
     pub wall_s: f64,
     /// Network weights, optimiser state and random stream.

@@ -6,8 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::config::Resolved;
-use common::config::Truncation;
+use common::config::{Protocol, Resolved, Truncation};
 use common::policy::PolicyShape;
 use common::wire::{
     self, Capacity, Ipc, RolloutHeader, ServiceNames, Transition, WEIGHTS_FLAG_STOP, WIRE_VERSION, WeightsHeader,
@@ -16,7 +15,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
 use crate::checkpoint::{self, Checkpoint};
-use crate::gae::{End, gae};
+use crate::gae::{End, gae, next_values};
 use crate::metrics::{AuditRow, MetricsRow, RunFiles};
 use crate::ppo::{Batch, Ppo, PpoConfig};
 use crate::resume::{self, LearnerState};
@@ -373,6 +372,31 @@ fn header_problem(h: &RolloutHeader, payload_len: usize, r: &Resolved) -> Option
 
 type RolloutSample = iceoryx2::sample::Sample<Ipc, [Transition], RolloutHeader>;
 
+/// How transition `t` ends for GAE: a time-limit cut-off bootstraps under
+/// `truncation = "bootstrap"` and is terminal under `"paper"` (the authors' code).
+pub fn end_of(t: &Transition, truncation: Truncation) -> End {
+    if t.terminated() {
+        End::Terminated
+    } else if t.truncated() {
+        match truncation {
+            Truncation::Bootstrap => End::Truncated,
+            Truncation::Paper => End::Terminated,
+        }
+    } else {
+        End::Continue
+    }
+}
+
+/// Whether the run has spent its budget after `update` updates and `physics_steps` steps:
+/// the planned number of updates under `protocol = "exact-batch"`; the physics steps
+/// (discarded surplus included) under `"paper"`, whose update count is not known ahead.
+fn budget_spent(r: &Resolved, update: u64, physics_steps: u64) -> bool {
+    match r.config.protocol {
+        Protocol::ExactBatch => update >= r.total_updates,
+        Protocol::Paper => physics_steps >= r.config.total_physics_steps,
+    }
+}
+
 /// Runs training to the budget (or until interrupted) and writes the run folder.
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let r = &opts.resolved;
@@ -440,10 +464,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let mut nonfinite_by_incarnation: std::collections::HashMap<u64, u64> = Default::default();
     let mut nonfinite: Vec<u64>;
     let mut physics_steps = resumed.as_ref().map_or(0, |s| s.physics_steps);
+    let mut discarded = resumed.as_ref().map_or(0, |s| s.discarded_transitions);
     let mut agent_steps = resumed.as_ref().map_or(0, |s| s.agent_steps);
     let mut recent_returns: Vec<f64> = resumed.as_ref().map_or_else(Vec::new, |s| s.recent_returns.clone());
     let mut interrupted = false;
-    let mut progress = Progress::new(opts.progress, r.total_updates);
+    let mut progress = Progress::new(opts.progress, r.total_updates, cfg.protocol);
     let mut batch = Batch {
         obs: Vec::with_capacity(b * r.obs_dim),
         actions: Vec::with_capacity(b * r.act_dim),
@@ -458,7 +483,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let tensors = resume::policy_tensors(shape_for_ckpt, &s.ppo.policy);
         resume::save(&run_dir, &s, &tensors, 2).map(|_| ()).map_err(|e| TrainError::Resume(e.to_string()))
     };
-    while update < r.total_updates {
+    while !budget_spent(r, update, physics_steps) {
         update += 1;
         let t_collect = Instant::now();
         // ---- collect one share from every actor, all under `version`
@@ -561,16 +586,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 batch.log_probs.push(t.log_prob);
                 rewards.push(t.reward);
                 update_physics += u64::from(t.physics_steps);
-                let end = if t.terminated() {
-                    End::Terminated
-                } else if t.truncated() {
-                    match cfg.truncation {
-                        Truncation::Bootstrap => End::Truncated,
-                        Truncation::Paper => End::Terminated,
-                    }
-                } else {
-                    End::Continue
-                };
+                let end = end_of(t, cfg.truncation);
                 ends.push(end);
                 if end == End::Truncated {
                     extra_of.push(Some(extra_obs.len() / r.obs_dim));
@@ -583,6 +599,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             extra_obs.extend_from_slice(&h.bootstrap_obs[..r.obs_dim]);
             share_bounds.push((start_row, batch.log_probs.len(), boot_row));
             next_index[a] += s.payload().len() as u64;
+            // The paper protocol's surplus was simulated: it counts against the budget.
+            update_physics += h.discarded_physics_steps;
+            discarded += h.discarded_transitions;
             episodes += h.episodes;
             nonfinite_by_incarnation.insert(h.incarnation, h.nonfinite_resets);
             return_sum += h.episode_return_sum;
@@ -612,14 +631,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         batch.advantages.clear();
         batch.returns.clear();
         for &(lo, hi, boot) in &share_bounds {
-            let next_values: Vec<f32> = (lo..hi)
-                .map(|t| match (ends[t], extra_of[t]) {
-                    (End::Truncated, Some(row)) => extra_values[row],
-                    _ if t + 1 < hi => values[t + 1],
-                    _ => extra_values[boot],
-                })
-                .collect();
-            let (adv, ret) = gae(&rewards[lo..hi], &values[lo..hi], &next_values, &ends[lo..hi], gamma, lambda);
+            let cutoff: Vec<Option<f32>> = extra_of[lo..hi].iter().map(|row| row.map(|i| extra_values[i])).collect();
+            let next = next_values(&values[lo..hi], &cutoff, extra_values[boot]);
+            let (adv, ret) = gae(&rewards[lo..hi], &values[lo..hi], &next, &ends[lo..hi], gamma, lambda);
             batch.advantages.extend_from_slice(&adv);
             batch.returns.extend_from_slice(&ret);
         }
@@ -637,7 +651,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let t_publish = Instant::now();
 
         // ---- broadcast
-        let last = update == r.total_updates;
+        let last = budget_spent(r, update, physics_steps);
         // A skipped update keeps the old weights but still starts a new version, so the
         // next batch is collected fresh and no actor waits forever.
         version += 1;
@@ -674,6 +688,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             rejected: rejections.malformed + rejections.stale + rejections.duplicate + rejections.out_of_order,
             actor_restarts: actors.as_ref().map_or(0, |a| a.restarts),
             nonfinite_resets: nonfinite.iter().sum(),
+            discarded_transitions: discarded,
         };
         files.metrics(&row)?;
         if opts.checkpoint_every > 0 && update.is_multiple_of(opts.checkpoint_every) && !last {
@@ -686,6 +701,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 incarnation: incarnation.clone(),
                 recent_returns: recent_returns.clone(),
                 rejections,
+                discarded_transitions: discarded,
                 wall_s,
                 ppo: ppo.state(),
             })?;
@@ -706,6 +722,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         incarnation: incarnation.clone(),
         recent_returns: recent_returns.clone(),
         rejections,
+        discarded_transitions: discarded,
         wall_s: start.elapsed().as_secs_f64(),
         ppo: ppo.state(),
     })?;
@@ -770,12 +787,13 @@ struct Progress {
     tty: bool,
     enabled: bool,
     total_updates: u64,
+    protocol: Protocol,
     last_print: Option<Instant>,
 }
 
 impl Progress {
-    fn new(enabled: bool, total_updates: u64) -> Self {
-        Progress { tty: std::io::stderr().is_terminal(), enabled, total_updates, last_print: None }
+    fn new(enabled: bool, total_updates: u64, protocol: Protocol) -> Self {
+        Progress { tty: std::io::stderr().is_terminal(), enabled, total_updates, protocol, last_print: None }
     }
 
     fn show(&mut self, row: &MetricsRow, budget: u64) {
@@ -783,16 +801,29 @@ impl Progress {
             return;
         }
         let every = if self.tty { Duration::from_millis(200) } else { Duration::from_secs(5) };
-        let due = self.last_print.is_none_or(|t| t.elapsed() >= every) || row.update == self.total_updates;
+        let due = self.last_print.is_none_or(|t| t.elapsed() >= every)
+            || row.update == self.total_updates
+            || row.physics_steps >= budget;
         if !due {
             return;
         }
         self.last_print = Some(Instant::now());
         let left = budget.saturating_sub(row.physics_steps) as f64;
         let eta = if row.sps > 0.0 { left / row.sps } else { 0.0 };
+        // Under the paper protocol the update count is only bounded ahead of time.
+        let of = match self.protocol {
+            Protocol::ExactBatch => format!("{}", self.total_updates),
+            Protocol::Paper => format!("≤{}", self.total_updates),
+        };
         let line = format!(
-            "update {}/{} | physics steps {} | {:.0} steps/s | return {:.2} | policy v{} | ETA {:.0}s",
-            row.update, self.total_updates, row.physics_steps, row.sps, row.episodic_return, row.policy_version, eta
+            "update {}/{of} | physics steps {} | {:.0} steps/s | return {:.2} | policy v{} | {} | ETA {:.0}s",
+            row.update,
+            row.physics_steps,
+            row.sps,
+            row.episodic_return,
+            row.policy_version,
+            self.protocol.name(),
+            eta
         );
         let mut err = std::io::stderr().lock();
         if self.tty {
@@ -820,6 +851,48 @@ mod tests {
         let ret = [1.0, 2.0, 3.0, 4.0];
         assert!((explained_variance(&ret, &ret) - 1.0).abs() < 1e-12);
         assert!(explained_variance(&[2.5; 4], &ret).abs() < 1e-12);
+    }
+
+    /// One share as the train loop sees it: flags [continue, terminated, continue, time
+    /// limit, continue], then `end_of` + `next_values` + `gae` as the loop wires them.
+    fn share_advantages(truncation: Truncation) -> (Vec<End>, Vec<f32>, Vec<f32>) {
+        use common::wire::{FLAG_TERMINATED, FLAG_TRUNCATED};
+        let flags = [0, FLAG_TERMINATED, 0, FLAG_TRUNCATED, 0];
+        let ts: Vec<Transition> = flags.iter().map(|&flags| Transition { flags, ..Transition::default() }).collect();
+        let ends: Vec<End> = ts.iter().map(|t| end_of(t, truncation)).collect();
+        let values = [0.5, 1.0, 0.2, 0.4, 0.3];
+        // V(final observation) of the cut-off is 0.8; V(bootstrap observation) is 0.6. The
+        // loop computes a cut-off value only for rows that bootstrap.
+        let cutoff: Vec<Option<f32>> = ends.iter().map(|&e| (e == End::Truncated).then_some(0.8)).collect();
+        let next = next_values(&values, &cutoff, 0.6);
+        let (adv, _) = gae(&[1.0, 2.0, 0.5, 1.0, -1.0], &values, &next, &ends, 0.9, 0.5);
+        (ends, next, adv)
+    }
+
+    fn close(a: &[f32], b: &[f32]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
+    }
+
+    #[test]
+    fn next_values_pick_next_row_cutoff_and_bootstrap_by_hand() {
+        let (ends, next, adv) = share_advantages(Truncation::Bootstrap);
+        assert_eq!(ends, [End::Continue, End::Terminated, End::Continue, End::Truncated, End::Continue]);
+        // Row 0 → V(row 1) = 1.0; row 1 (terminal) → V(row 2) = 0.2, unused; row 2 → V(row 3)
+        // = 0.4; row 3, the cut-off → V(final obs) = 0.8; the last row → V(bootstrap) = 0.6.
+        assert!(close(&next, &[1.0, 0.2, 0.4, 0.8, 0.6]), "{next:?}");
+        // By hand (γ 0.9, λ 0.5): A4 = −1 + 0.54 − 0.3 = −0.76; A3 = 1 + 0.72 − 0.4 = 1.32 (no
+        // carry past the cut-off); A2 = 0.66 + 0.45·1.32 = 1.254; A1 = 2 − 1 = 1; A0 = 1.4 + 0.45.
+        assert!(close(&adv, &[1.85, 1.0, 1.254, 1.32, -0.76]), "{adv:?}");
+    }
+
+    #[test]
+    fn paper_truncation_makes_the_time_limit_terminal_by_hand() {
+        let (ends, next, adv) = share_advantages(Truncation::Paper);
+        assert_eq!(ends, [End::Continue, End::Terminated, End::Continue, End::Terminated, End::Continue]);
+        // No row bootstraps from a final observation: row 3 takes the next row's value, unused.
+        assert!(close(&next, &[1.0, 0.2, 0.4, 0.3, 0.6]), "{next:?}");
+        // A3 = 1 − 0.4 = 0.6 (no bootstrap); A2 = 0.66 + 0.45·0.6 = 0.93; A1, A0 as before.
+        assert!(close(&adv, &[1.85, 1.0, 0.93, 0.6, -0.76]), "{adv:?}");
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Cross-process tests: the real `learner` and `actor` binaries over real iceoryx2.
 mod e2e;
 mod learning;
+mod protocol;
 mod sweep;
 mod tasks;
 
