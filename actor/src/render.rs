@@ -74,7 +74,7 @@ pub fn record(r: &Resolved, policy: Option<&FlatPolicy>, seed: u64) -> Result<Ep
     let dt = r.config.physics_dt_ms as f32 / 1000.0;
     match r.config.task {
         Task::Reacher => {
-            let mut env = Reacher::new(dt);
+            let mut env = Reacher::with_dynamics(dt, r.config.dynamics);
             Ok(play(
                 r,
                 &mut env,
@@ -85,7 +85,7 @@ pub fn record(r: &Resolved, policy: Option<&FlatPolicy>, seed: u64) -> Result<Ep
             ))
         }
         Task::DoublePendulum => {
-            let mut env = DoublePendulum::new(dt);
+            let mut env = DoublePendulum::with_dynamics(dt, r.config.dynamics);
             Ok(play(
                 r,
                 &mut env,

@@ -1,10 +1,12 @@
 //! Environment throughput benchmark (`make bench`): physics steps per second on one core for
-//! each simulated task, with random actions and with a policy (random weights) in the loop.
+//! each simulated task and mechanical model (`dynamics`), with random actions and with a policy
+//! (random weights) in the loop.
 //!
-//! Usage: `env_bench [--quick] [--seconds S] [--out DIR]`. Prints the results as JSON on
-//! stdout (what `dtppo-bench` reads) and a markdown table on stderr, and writes
-//! `DIR/env_bench.json` and `DIR/env_bench.md` (default `target/bench`). Each figure is the
-//! median of five runs of S/5 seconds each (default S = 10, 2 with `--quick`).
+//! Usage: `env_bench [--quick] [--seconds S] [--dynamics geometry|pybullet|both] [--out DIR]`.
+//! Prints the results as JSON on stdout (what `dtppo-bench` reads) and a markdown table on
+//! stderr, and writes `DIR/env_bench.json` and `DIR/env_bench.md` (default `target/bench`).
+//! Each figure is the median of five runs of S/5 seconds each (default S = 10, 2 with
+//! `--quick`); `--dynamics` defaults to both.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -12,7 +14,7 @@ use std::time::Instant;
 
 use actor::rollout::Repeated;
 use actor::task::{EnvError, make};
-use common::config::Task;
+use common::config::{Dynamics, Task};
 use common::policy::{FlatPolicy, PolicyShape};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -25,6 +27,7 @@ const RUNS: usize = 5;
 /// One measured figure.
 struct Figure {
     task: &'static str,
+    dynamics: &'static str,
     mode: &'static str,
     steps_per_s: f64,
     runs: Vec<f64>,
@@ -32,6 +35,7 @@ struct Figure {
 
 fn main() -> ExitCode {
     let mut seconds = 10.0f64;
+    let mut models = vec![Dynamics::Geometry, Dynamics::Pybullet];
     let mut out = PathBuf::from("target/bench");
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -45,14 +49,23 @@ fn main() -> ExitCode {
                 Err(_) => return usage(&format!("--seconds takes a number, got {v}")),
             },
             ("--out", Some(v)) => out = PathBuf::from(v),
+            ("--dynamics", Some(v)) => {
+                models = match v.as_str() {
+                    "geometry" => vec![Dynamics::Geometry],
+                    "pybullet" => vec![Dynamics::Pybullet],
+                    "both" => vec![Dynamics::Geometry, Dynamics::Pybullet],
+                    _ => return usage(&format!("--dynamics takes geometry, pybullet or both, got {v}")),
+                }
+            }
             _ => return usage(&format!("unknown argument {a}")),
         }
     }
     let mut figures = Vec::new();
     for (task, dt, k, limit) in CASES {
-        for with_policy in [false, true] {
+        for (&dynamics, with_policy) in models.iter().flat_map(|d| [(d, false), (d, true)]) {
+            let case = Case { task, dt, k, limit, dynamics, with_policy };
             let runs: Result<Vec<f64>, EnvError> =
-                (0..RUNS).map(|i| measure(task, dt, k, limit, with_policy, seconds / RUNS as f64, i as u64)).collect();
+                (0..RUNS).map(|i| measure(case, seconds / RUNS as f64, i as u64)).collect();
             let mut runs = match runs {
                 Ok(r) => r,
                 Err(e) => {
@@ -64,22 +77,23 @@ fn main() -> ExitCode {
             runs.sort_by(f64::total_cmp);
             figures.push(Figure {
                 task: task.name(),
+                dynamics: dynamics.name(),
                 mode: if with_policy { "policy" } else { "random" },
                 steps_per_s: runs[RUNS / 2],
                 runs: raw,
             });
         }
     }
-    let mut md = String::from("| task | actions | physics steps/s (median, 1 core) |\n|---|---|---:|\n");
+    let mut md = String::from("| task | dynamics | actions | physics steps/s (median, 1 core) |\n|---|---|---|---:|\n");
     for f in &figures {
-        md.push_str(&format!("| {} | {} | {:.0} |\n", f.task, f.mode, f.steps_per_s));
+        md.push_str(&format!("| {} | {} | {} | {:.0} |\n", f.task, f.dynamics, f.mode, f.steps_per_s));
     }
     let json = serde_json::json!({
         "benchmark": "env_bench",
         "unit": "physics steps per second, one thread",
         "seconds": seconds,
         "results": figures.iter().map(|f| serde_json::json!({
-            "task": f.task, "actions": f.mode, "steps_per_s": f.steps_per_s, "runs": f.runs,
+            "task": f.task, "dynamics": f.dynamics, "actions": f.mode, "steps_per_s": f.steps_per_s, "runs": f.runs,
         })).collect::<Vec<_>>(),
     });
     eprint!("{md}");
@@ -96,22 +110,30 @@ fn main() -> ExitCode {
 }
 
 fn usage(why: &str) -> ExitCode {
-    eprintln!("error: {why}\nusage: env_bench [--quick] [--seconds S] [--out DIR]");
+    eprintln!("error: {why}\nusage: env_bench [--quick] [--seconds S] [--dynamics geometry|pybullet|both] [--out DIR]");
     ExitCode::from(2)
 }
 
-/// Physics steps per second of `task` over about `seconds`, actions held for `k` physics steps,
-/// from uniform random actions or from a random-weights policy plus Gaussian exploration noise.
-fn measure(
+/// One measured setting.
+#[derive(Clone, Copy)]
+struct Case {
     task: Task,
+    /// Physics step, s.
     dt: f32,
+    /// Action repeat (physics steps per agent step).
     k: usize,
+    /// Episode length, physics steps.
     limit: usize,
+    dynamics: Dynamics,
+    /// Whether a random-weights policy picks the actions (else uniform random actions).
     with_policy: bool,
-    seconds: f64,
-    seed: u64,
-) -> Result<f64, EnvError> {
-    let env = make(task, dt, common::config::Dynamics::Geometry)?;
+}
+
+/// Physics steps per second of `case` over about `seconds`, actions held for `k` physics steps,
+/// from uniform random actions or from a random-weights policy plus Gaussian exploration noise.
+fn measure(case: Case, seconds: f64, seed: u64) -> Result<f64, EnvError> {
+    let Case { task, dt, k, limit, dynamics, with_policy } = case;
+    let env = make(task, dt, dynamics)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
     let shape = PolicyShape { obs_dim, act_dim };

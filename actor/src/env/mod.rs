@@ -2,6 +2,7 @@
 //! rapier scenes. Action repeat and time limits live in the actor's rollout code, not here; rapier's
 //! glam types stay inside this module.
 
+mod bullet;
 pub mod double_pendulum;
 pub mod reacher;
 

@@ -2,10 +2,12 @@
 //! whose fingertip must reach a random target, following `ReacherBulletEnv-v0` with the paper's
 //! observation fix and dt-aware costs.
 
+use common::config::Dynamics;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
+use super::bullet::{self, LIMIT_ERP, LIMIT_PUSH_DEPTH};
 use super::{Env, PhysicsStep};
 
 /// Length of the observation vector.
@@ -78,6 +80,25 @@ struct Scene {
     inertia: ArmInertia,
     /// Shoulder torque currently applied, N·m.
     shoulder_torque: f32,
+    /// The mechanical model (see [`Dynamics`]); `Pybullet` steps with [`Scene::step_pybullet`].
+    dynamics: Dynamics,
+    /// Joint torques of the held action, N·m (the PyBullet model adds the damping each step).
+    action_torque: [f32; 2],
+    /// The links btMultiBody damps one by one: link 0, link 1's capsule, the fingertip.
+    damped: [DampedLink; 3],
+}
+
+/// One link as btMultiBody damps it (the fingertip is a link of its own there, fixed to link 1).
+#[derive(Debug, Clone, Copy)]
+struct DampedLink {
+    /// Mass, kg.
+    mass: f32,
+    /// Centre-of-mass inertia about z, kg·m².
+    inertia: f32,
+    /// Whether it rides on the forearm (after the elbow) rather than on link 0.
+    forearm: bool,
+    /// Distance of its centre of mass from its hinge along the link, m.
+    com: f32,
 }
 
 /// Joint-space mass matrix of the planar arm, M(q1) = [[a + 2b·cos q1, c + b·cos q1],
@@ -107,6 +128,18 @@ impl ArmInertia {
         }
     }
 
+    /// M(q1), kg·m².
+    fn matrix(&self, q1: f32) -> [[f32; 2]; 2] {
+        let [m00, m01] = self.shoulder_row(q1);
+        [[m00, m01], [m01, self.c]]
+    }
+
+    /// Coriolis and centrifugal generalised forces C(q, q') (N·m), with M·q'' + C = τ.
+    fn coriolis(&self, q1: f32, qd: [f32; 2]) -> [f32; 2] {
+        let bs = self.b * q1.sin();
+        [-bs * (2.0 * qd[0] * qd[1] + qd[1] * qd[1]), bs * qd[0] * qd[0]]
+    }
+
     /// First row of M(q1): [M00, M01].
     fn shoulder_row(&self, q1: f32) -> [f32; 2] {
         let bc = self.b * q1.cos();
@@ -120,25 +153,40 @@ impl ArmInertia {
     }
 }
 
+/// Mass properties of one link's capsule in its body frame (hinge at the origin, link along +x):
+/// the exact capsule's, or Bullet's bounding-box approximation under `Pybullet`.
+fn capsule_mass_properties(dynamics: Dynamics) -> MassProperties {
+    let segment = Vector::new(LINK_LENGTH, 0.0, 0.0);
+    match dynamics {
+        Dynamics::Geometry => MassProperties::from_capsule(DENSITY, Vector::ZERO, segment, LINK_RADIUS),
+        Dynamics::Pybullet => bullet::capsule_mass_properties(DENSITY, segment, LINK_RADIUS),
+    }
+}
+
+/// Mass properties of the fingertip sphere in link 1's body frame (a sphere's inertia is the
+/// same in both models).
+fn tip_mass_properties() -> MassProperties {
+    MassProperties::from_ball(DENSITY, TIP_RADIUS)
+        .transform_by(&Pose::from_translation(Vector::new(TIP_OFFSET, 0.0, 0.0)))
+}
+
 /// Mass properties of link 0 in its body frame (hinge at the origin, link along +x).
-fn link0_mass_properties() -> MassProperties {
-    MassProperties::from_capsule(DENSITY, Vector::ZERO, Vector::new(LINK_LENGTH, 0.0, 0.0), LINK_RADIUS)
+fn link0_mass_properties(dynamics: Dynamics) -> MassProperties {
+    capsule_mass_properties(dynamics)
 }
 
 /// Mass properties of link 1 plus the fingertip in link 1's body frame (elbow at the origin).
-fn link1_mass_properties() -> MassProperties {
-    let capsule = MassProperties::from_capsule(DENSITY, Vector::ZERO, Vector::new(LINK_LENGTH, 0.0, 0.0), LINK_RADIUS);
-    let tip = MassProperties::from_ball(DENSITY, TIP_RADIUS)
-        .transform_by(&Pose::from_translation(Vector::new(TIP_OFFSET, 0.0, 0.0)));
-    capsule + tip
+fn link1_mass_properties(dynamics: Dynamics) -> MassProperties {
+    capsule_mass_properties(dynamics) + tip_mass_properties()
 }
 
-/// Builds the arm with joint angles `q` (rad) and zero velocities.
+/// Builds the arm of model `dynamics` with joint angles `q` (rad) and zero velocities.
 ///
-/// There are no colliders: the links must not touch each other and nothing else is in the scene,
+/// Under `Pybullet` rapier's elbow limit is left out: [`Scene::step_pybullet`] applies Bullet's
+/// soft limit instead. There are no colliders: the links must not touch each other and nothing else is in the scene,
 /// so the mass properties come straight from the capsule/sphere geometry and the collision
 /// pipeline has nothing to do.
-fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
+fn build_reacher(physics_dt_s: f32, q: [f32; 2], dynamics: Dynamics) -> Scene {
     let params = IntegrationParameters {
         dt: physics_dt_s,
         // One substep: it rebuilds the multibody's mass matrix once per step. Substeps would
@@ -149,8 +197,8 @@ fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
         ..IntegrationParameters::default()
     };
 
-    let link0_mprops = link0_mass_properties();
-    let link1_mprops = link1_mass_properties();
+    let link0_mprops = link0_mass_properties(dynamics);
+    let link1_mprops = link1_mass_properties(dynamics);
     let mut bodies = RigidBodySet::new();
     let colliders = ColliderSet::new();
     let mut multibody_joints = MultibodyJointSet::new();
@@ -174,11 +222,13 @@ fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
     }
 
     let shoulder = RevoluteJointBuilder::new(Vector::Z).contacts_enabled(false);
-    let elbow = RevoluteJointBuilder::new(Vector::Z)
+    let mut elbow = RevoluteJointBuilder::new(Vector::Z)
         .local_anchor1(Vector::new(LINK_LENGTH, 0.0, 0.0))
         .local_anchor2(Vector::ZERO)
-        .limits([-ELBOW_LIMIT, ELBOW_LIMIT])
         .contacts_enabled(false);
+    if dynamics == Dynamics::Geometry {
+        elbow = elbow.limits([-ELBOW_LIMIT, ELBOW_LIMIT]);
+    }
     let shoulder = multibody_joints
         .insert(base, link0, shoulder, true)
         .expect("a fixed base and a fresh dynamic body should form a multibody");
@@ -226,7 +276,27 @@ fn build_reacher(physics_dt_s: f32, q: [f32; 2]) -> Scene {
         dofs,
         inertia: ArmInertia::new(&link0_mprops, &link1_mprops),
         shoulder_torque: 0.0,
+        dynamics,
+        action_torque: [0.0; 2],
+        damped: damped_links(dynamics),
     }
+}
+
+/// The three links btMultiBody damps, with the mass properties of model `dynamics`.
+fn damped_links(dynamics: Dynamics) -> [DampedLink; 3] {
+    let capsule = capsule_mass_properties(dynamics);
+    let tip = MassProperties::from_ball(DENSITY, TIP_RADIUS);
+    let link = |m: &MassProperties, forearm, com| DampedLink {
+        mass: m.mass(),
+        inertia: m.reconstruct_inertia_matrix().z_axis.z,
+        forearm,
+        com,
+    };
+    [
+        link(&capsule, false, capsule.local_com.x),
+        link(&capsule, true, capsule.local_com.x),
+        link(&tip, true, TIP_OFFSET),
+    ]
 }
 
 impl Scene {
@@ -273,8 +343,133 @@ impl Scene {
         velocities[dofs[1]] = qd[1];
     }
 
-    /// One physics step: a speculative elbow stop, rapier's step, then the shoulder-momentum
-    /// correction.
+    /// Holds the action's joint torques `torque` (N·m) for the following steps.
+    fn set_action_torques(&mut self, torque: [f32; 2]) {
+        self.action_torque = torque;
+        if self.dynamics == Dynamics::Geometry {
+            self.set_joint_torques(torque);
+        }
+    }
+
+    /// Generalised forces [shoulder, elbow] (N·m) of btMultiBody's link damping at joint angles
+    /// `q` and velocities `qd`: each link's damping force at its centre of mass and damping
+    /// torque, mapped through the link's Jacobian.
+    fn link_damping(&self, q: [f32; 2], qd: [f32; 2]) -> [f32; 2] {
+        let (s0, c0) = q[0].sin_cos();
+        let (s1, c1) = (q[0] + q[1]).sin_cos();
+        let forearm_rate = qd[0] + qd[1];
+        let mut out = [0.0; 2];
+        for link in &self.damped {
+            // Centre-of-mass velocity = j0·q0' + j1·q1' (planar Jacobian columns).
+            let (j0, j1, w) = if link.forearm {
+                let j1 = [-link.com * s1, link.com * c1];
+                ([-LINK_LENGTH * s0 + j1[0], LINK_LENGTH * c0 + j1[1]], j1, forearm_rate)
+            } else {
+                ([-link.com * s0, link.com * c0], [0.0; 2], qd[0])
+            };
+            let v = [j0[0] * qd[0] + j1[0] * qd[1], j0[1] * qd[0] + j1[1] * qd[1]];
+            let f = bullet::damping_force(link.mass, v);
+            let t = bullet::damping_torque(link.inertia, w);
+            out[0] += f[0] * j0[0] + f[1] * j0[1] + t;
+            if link.forearm {
+                out[1] += f[0] * j1[0] + f[1] * j1[1] + t;
+            }
+        }
+        out
+    }
+
+    /// Moves the joint coordinates by `disp` [shoulder, elbow] (rad) and the bodies with them.
+    fn displace_joints(&mut self, disp: [f32; 2]) {
+        let dofs = self.dofs;
+        let mb = self
+            .multibody_joints
+            .get_multibody_mut(self.multibody)
+            .expect("the arm's multibody should stay in the scene");
+        let mut d = [0.0; 2];
+        d[dofs[0]] = disp[0];
+        d[dofs[1]] = disp[1];
+        mb.apply_displacements(&d);
+        mb.forward_kinematics(&self.bodies, false);
+        mb.update_rigid_bodies(&mut self.bodies, true);
+    }
+
+    /// One physics step of the model the scene was built with.
+    fn step(&mut self) {
+        match self.dynamics {
+            Dynamics::Geometry => self.step_geometry(),
+            Dynamics::Pybullet => self.step_pybullet(),
+        }
+    }
+
+    /// One physics step of the PyBullet model: the held torques plus btMultiBody's link damping
+    /// (from the start-of-step velocities, as Bullet applies it), rapier's step, then Bullet's
+    /// velocity update and its soft elbow limit in place of rapier's.
+    ///
+    /// Matching PyBullet's traces takes its integrator, not just its model. Bullet's step is
+    /// explicit (q'1 = q'0 + dt·M⁻¹(τ − C(q0, q'0)), then q1 = q0 + dt·q'1); rapier's treats the
+    /// Coriolis terms linearly-implicitly. At the elbow's 30 rad/s the two drift apart by
+    /// ≈ 0.015 rad in 0.13 s (Bullet's own step runs 0.04 rad ahead of the exact solution
+    /// there), and Bullet's limit makes an impact's outcome hinge on the landing step (below),
+    /// so after rapier's step the velocities are set to Bullet's update, computed from the same
+    /// mass properties rapier holds, and the positions moved by dt × the change. No momentum
+    /// correction is needed: the update is Bullet's, which does not conserve it exactly either.
+    ///
+    /// Bullet's limit acts on the velocity after the forces, before the positions move, and only
+    /// on an elbow that starts the step past ±3.0 rad (so an arriving elbow overshoots by up to
+    /// q1'·dt): an impulse on the elbow sets its outward velocity to a push-back of 0.2 × the
+    /// overshoot per step, or to zero once the overshoot exceeds 0.04 rad (Bullet's
+    /// split-impulse threshold, whose position pass btMultiBody never runs), so an elbow that
+    /// lands deeper stays there. The impulse is unilateral: it never pulls an elbow outward.
+    fn step_pybullet(&mut self) {
+        let dt = self.params.dt;
+        let (q, qd) = self.joints();
+        let damping = self.link_damping(q, qd);
+        let torque = [self.action_torque[0] + damping[0], self.action_torque[1] + damping[1]];
+        self.set_joint_torques(torque);
+        let m = self.inertia.matrix(q[1]);
+        let det = m[0][0] * m[1][1] - m[0][1] * m[0][1];
+        let coriolis = self.inertia.coriolis(q[1], qd);
+        let f = [torque[0] - coriolis[0], torque[1] - coriolis[1]];
+        let mut v = [
+            qd[0] + dt * (m[1][1] * f[0] - m[0][1] * f[1]) / det,
+            qd[1] + dt * (m[0][0] * f[1] - m[0][1] * f[0]) / det,
+        ];
+
+        self.rapier_step();
+        let (_, rapier) = self.joints();
+
+        let overshoot = q[1].abs() - ELBOW_LIMIT;
+        if overshoot > 0.0 {
+            let inward = -q[1].signum();
+            let push_back = if overshoot < LIMIT_PUSH_DEPTH { LIMIT_ERP * overshoot / dt } else { 0.0 };
+            // The inverse effective mass of the elbow DoF is (M⁻¹)11 = M00 / det.
+            let impulse = ((push_back - inward * v[1]) * det / m[0][0]).max(0.0) * inward;
+            v = [v[0] - m[0][1] / det * impulse, v[1] + m[0][0] / det * impulse];
+        }
+        self.set_joint_velocities(v);
+        self.displace_joints([(v[0] - rapier[0]) * dt, (v[1] - rapier[1]) * dt]);
+    }
+
+    fn rapier_step(&mut self) {
+        self.pipeline.step(
+            Vector::ZERO,
+            &self.params,
+            &mut self.islands,
+            &mut self.broad_phase,
+            &mut self.narrow_phase,
+            &mut self.bodies,
+            &mut self.colliders,
+            &mut self.impulse_joints,
+            &mut self.multibody_joints,
+            &mut self.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &(),
+        );
+    }
+
+    /// One physics step of the geometry model: a speculative elbow stop, rapier's step, then
+    /// the shoulder-momentum correction.
     ///
     /// Rapier's elbow limit only engages once the joint is already past it, so an elbow arriving
     /// at 50 rad/s overshoots by up to v·dt = 0.1 rad before being pulled back. If the elbow is
@@ -290,7 +485,7 @@ impl Scene {
     /// generalised momentum p0 = M00·q0' + M01·q1', and only the shoulder torque changes it (the
     /// base reacts through the axis; the elbow torque, limit and stop are internal). So after
     /// the step q0' is set to restore p0 + τ0·dt exactly; q1' and the positions are rapier's.
-    fn step(&mut self) {
+    fn step_geometry(&mut self) {
         let dt = self.params.dt;
         let (q, mut qd) = self.joints();
         let [m00, m01] = self.inertia.shoulder_row(q[1]);
@@ -309,21 +504,7 @@ impl Scene {
         }
         let momentum = m00 * qd[0] + m01 * qd[1] + self.shoulder_torque * dt;
 
-        self.pipeline.step(
-            Vector::ZERO,
-            &self.params,
-            &mut self.islands,
-            &mut self.broad_phase,
-            &mut self.narrow_phase,
-            &mut self.bodies,
-            &mut self.colliders,
-            &mut self.impulse_joints,
-            &mut self.multibody_joints,
-            &mut self.soft_bodies,
-            &mut self.ccd,
-            &(),
-            &(),
-        );
+        self.rapier_step();
 
         let (q, qd) = self.joints();
         let [m00, m01] = self.inertia.shoulder_row(q[1]);
@@ -336,6 +517,7 @@ impl Scene {
 /// the reset draw and the actions: the same seed gives bit-identical episodes.
 pub struct Reacher {
     physics_dt_s: f32,
+    dynamics: Dynamics,
     scene: Scene,
     /// Target point, m.
     target: [f32; 2],
@@ -346,19 +528,20 @@ pub struct Reacher {
 }
 
 impl Reacher {
-    /// The task with the mechanical model `dynamics` (placeholder: the PyBullet model is being built).
-    pub fn with_dynamics(physics_dt_s: f32, dynamics: common::config::Dynamics) -> Reacher {
-        let _ = dynamics;
-        Reacher::new(physics_dt_s)
+    /// Creates the task with the geometry model (see [`Reacher::with_dynamics`]).
+    pub fn new(physics_dt_s: f32) -> Reacher {
+        Reacher::with_dynamics(physics_dt_s, Dynamics::Geometry)
     }
 
-    /// Creates the task with the given physics step (paper: 0.002 s), in a fixed pose (joints 0,
-    /// target at the origin) until the first [`Env::reset`].
-    pub fn new(physics_dt_s: f32) -> Reacher {
+    /// Creates the task with the given physics step (paper: 0.002 s) and mechanical model
+    /// `dynamics` (see `docs/physics.md`), in a fixed pose (joints 0, target at the origin)
+    /// until the first [`Env::reset`].
+    pub fn with_dynamics(physics_dt_s: f32, dynamics: Dynamics) -> Reacher {
         debug_assert!(physics_dt_s > 0.0, "the physics step should be positive");
         let mut reacher = Reacher {
             physics_dt_s,
-            scene: build_reacher(physics_dt_s, [0.0; 2]),
+            dynamics,
+            scene: build_reacher(physics_dt_s, [0.0; 2], dynamics),
             target: [0.0; 2],
             action: [0.0; 2],
             potential: 0.0,
@@ -370,7 +553,7 @@ impl Reacher {
     /// Starts an episode from the given joint angles (rad, velocities 0) and target (m), with a
     /// zero action. [`Env::reset`] draws these at random; tests use this for known states.
     pub fn reset_to(&mut self, q: [f32; 2], target: [f32; 2]) {
-        self.scene = build_reacher(self.physics_dt_s, q);
+        self.scene = build_reacher(self.physics_dt_s, q, self.dynamics);
         self.target = target;
         self.action = [0.0; 2];
         self.potential = self.potential_now();
@@ -466,7 +649,7 @@ impl Env for Reacher {
         debug_assert!(action.iter().all(|a| a.is_finite()), "actions should be finite");
         self.action = [action[0], action[1]];
         self.scene
-            .set_joint_torques([MAX_TORQUE * action[0].clamp(-1.0, 1.0), MAX_TORQUE * action[1].clamp(-1.0, 1.0)]);
+            .set_action_torques([MAX_TORQUE * action[0].clamp(-1.0, 1.0), MAX_TORQUE * action[1].clamp(-1.0, 1.0)]);
     }
 
     fn step(&mut self) -> PhysicsStep {
@@ -851,6 +1034,144 @@ mod tests {
             assert!(t.iter().all(|x| x.abs() <= TARGET_RANGE));
             assert!(q.iter().all(|x| x.abs() < RESET_ANGLE));
             assert_eq!(qd, [0.0, 0.0]);
+        }
+    }
+
+    /// PyBullet 3.2.7's traces (copied from `shared/reference/`, see `probes/README.md`).
+    const PROBES: &str = include_str!("probes/pybullet-reacher-probes.csv");
+
+    /// The rows of probe `name`: (time s, [q0, q1] rad).
+    fn probe_rows(name: &str) -> Vec<(f32, [f32; 2])> {
+        let mut lines = PROBES.lines();
+        assert_eq!(lines.next(), Some("probe,t_s,q0,q1,q0_dot,q1_dot"), "probe file header");
+        let rows: Vec<_> = lines
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|f| f[0] == name)
+            .map(|f| {
+                let x = |i: usize| f[i].parse::<f32>().expect("probe fields should be numbers");
+                (x(1), [x(2), x(3)])
+            })
+            .collect();
+        assert!(rows.len() > 10, "probe {name} should have rows");
+        rows
+    }
+
+    /// RMS and worst error of [q0, q1] (rad) of `dynamics` against PyBullet's probe `name`: from
+    /// q = (0, 0) at rest, full shoulder torque (`a10`), full elbow torque (`a01`), or the first
+    /// for 0.2 s then the second (`a10_then_a01`).
+    fn probe_errors(dynamics: Dynamics, name: &str) -> ([f32; 2], [f32; 2]) {
+        let rows = probe_rows(name);
+        let mut env = Reacher::with_dynamics(DT, dynamics);
+        env.reset_to([0.0, 0.0], [0.1, 0.1]);
+        let action = |step: usize| match name {
+            "a10" => [1.0, 0.0],
+            "a01" => [0.0, 1.0],
+            _ if step < 100 => [1.0, 0.0],
+            _ => [0.0, 1.0],
+        };
+        let (mut sum, mut worst, mut step) = ([0.0f32; 2], [0.0f32; 2], 0);
+        for &(t, want) in &rows {
+            let at = (t / DT).round() as usize;
+            while step < at {
+                env.set_action(&action(step));
+                env.step();
+                step += 1;
+            }
+            let q = env.joint_angles();
+            for j in 0..2 {
+                let e = q[j] - want[j];
+                sum[j] += e * e;
+                worst[j] = worst[j].max(e.abs());
+            }
+        }
+        let n = rows.len() as f32;
+        ([(sum[0] / n).sqrt(), (sum[1] / n).sqrt()], worst)
+    }
+
+    #[test]
+    fn pybullet_model_follows_pybullets_traces_and_the_geometry_does_not() {
+        for name in ["a10", "a01", "a10_then_a01"] {
+            let (rms, worst) = probe_errors(Dynamics::Pybullet, name);
+            let (geometry_rms, _) = probe_errors(Dynamics::Geometry, name);
+            println!("probe {name}: pybullet model RMS {rms:?} worst {worst:?} rad; geometry RMS {geometry_rms:?} rad");
+            assert!(rms.iter().all(|&e| e <= 0.03), "probe {name}: RMS error of q {rms:?} rad");
+            // The probes tell the models apart: the exact geometry accelerates 1.9–2.5× faster.
+            assert!(geometry_rms.iter().any(|&e| e > 0.1), "probe {name}: geometry RMS {geometry_rms:?}");
+        }
+    }
+
+    #[test]
+    fn pybullet_inertia_and_damping_are_bullets() {
+        // pybullet-model.md: the mass matrix at q1 = 0, and a straight arm spun at 10 rad/s with
+        // zero torque keeping 9.22 rad/s after 0.5 s, 8.52 after 1 s.
+        let mut env = Reacher::with_dynamics(DT, Dynamics::Pybullet);
+        let [m00, m01] = env.scene.inertia.shoulder_row(0.0);
+        for (got, want) in [(m00, 1.3717e-3), (m01, 5.123e-4), (env.scene.inertia.c, 2.882e-4)] {
+            assert!(((got - want) / want).abs() < 1e-3, "mass matrix entry {got} vs PyBullet's {want} kg·m²");
+        }
+        env.reset_to([0.0, 0.0], [0.1, 0.1]);
+        env.scene.set_joint_velocities([10.0, 0.0]);
+        env.set_action(&[0.0, 0.0]);
+        for (seconds, want) in [(0.5, 9.22), (1.0, 8.52)] {
+            let steps = (0.5 / DT).round() as usize;
+            for _ in 0..steps {
+                env.step();
+            }
+            let qd = env.joint_velocities();
+            println!("spun arm after {seconds} s: q' {qd:?} (PyBullet {want})");
+            assert!((qd[0] - want).abs() < 0.02, "after {seconds} s q0' {} vs PyBullet's {want} rad/s", qd[0]);
+        }
+    }
+
+    #[test]
+    fn pybullet_elbow_limit_is_soft_and_gives_up_past_0_04_rad() {
+        // Bullet pushes an elbow that starts past the limit back at 0.2 × the overshoot per
+        // step, but only within 0.04 rad of it; deeper, it only stops it from going further.
+        for start in [3.02_f32, -3.03] {
+            let mut env = Reacher::with_dynamics(DT, Dynamics::Pybullet);
+            env.reset_to([0.5, start], [0.1, 0.1]);
+            env.set_action(&[0.0, 0.0]);
+            env.step();
+            let want = -LIMIT_ERP * (start - ELBOW_LIMIT.copysign(start)) / DT;
+            let qd = env.joint_velocities();
+            assert!((qd[1] - want).abs() < 1e-3 * want.abs(), "reset at {start}: q1' {} vs {want}", qd[1]);
+            for _ in 0..100 {
+                env.step();
+            }
+            let q1 = env.joint_angles()[1];
+            assert!(q1.abs() < ELBOW_LIMIT, "reset at {start}: elbow at {q1} after 0.2 s");
+        }
+        for start in [3.06_f32, -3.1] {
+            let mut env = Reacher::with_dynamics(DT, Dynamics::Pybullet);
+            env.reset_to([0.5, start], [0.1, 0.1]);
+            // Pushed further out at full torque, it does not move.
+            env.set_action(&[0.0, start.signum()]);
+            for _ in 0..100 {
+                env.step();
+            }
+            let q1 = env.joint_angles()[1];
+            assert!((q1 - start).abs() < 1e-4, "reset at {start}: elbow at {q1} after 0.2 s");
+        }
+        // Driven into it at full torque, the elbow overshoots by up to q1'·dt, then it is held
+        // there or pushed back onto the limit (PyBullet: about 3.044 rad).
+        for a0 in [-1.0, 0.0, 1.0] {
+            let mut env = Reacher::with_dynamics(DT, Dynamics::Pybullet);
+            env.reset_to([0.0, 0.0], [0.1, 0.1]);
+            env.set_action(&[a0, 1.0]);
+            let mut reached: f32 = 0.0;
+            for _ in 0..500 {
+                env.step();
+                reached = reached.max(env.joint_angles()[1]);
+            }
+            let end = env.joint_angles()[1];
+            println!("full elbow torque, shoulder {a0}: elbow reaches {reached} rad, ends at {end}");
+            assert!(reached > ELBOW_LIMIT && reached < ELBOW_LIMIT + 0.1, "the elbow reached {reached} rad");
+            if a0 == 0.0 {
+                // With the elbow alone pushing, the arm comes to rest against the limit.
+                let pushed_back = (end - ELBOW_LIMIT).abs() < 1e-3;
+                let held = (end - reached).abs() < 1e-4 && reached > ELBOW_LIMIT + LIMIT_PUSH_DEPTH;
+                assert!(pushed_back || held, "reached {reached}, ended at {end}");
+            }
         }
     }
 
