@@ -2,10 +2,12 @@
 //! unlimited hinges (one rapier multibody, reduced coordinates, no colliders), following
 //! `InvertedDoublePendulumBulletEnv-v0` with the paper's dt-aware reward.
 
+use common::config::Dynamics;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
+use super::bullet::{self, LIMIT_ERP, LIMIT_PUSH_DEPTH};
 use super::{Env, PhysicsStep};
 
 /// Length of the observation vector.
@@ -90,12 +92,19 @@ pub(crate) struct Scene {
     multibody: MultibodyIndex,
 }
 
-/// Mass properties of a pole in its body frame (hinge at the origin, pole along +y).
-pub(crate) fn pole_mass_properties() -> MassProperties {
-    MassProperties::from_capsule(DENSITY, Vector::ZERO, Vector::new(0.0, POLE_LENGTH, 0.0), POLE_RADIUS)
+/// Mass properties of a pole in its body frame (hinge at the origin, pole along +y): the exact
+/// capsule's, or Bullet's bounding-box approximation under `Pybullet`.
+pub(crate) fn pole_mass_properties(dynamics: Dynamics) -> MassProperties {
+    let segment = Vector::new(0.0, POLE_LENGTH, 0.0);
+    match dynamics {
+        Dynamics::Geometry => MassProperties::from_capsule(DENSITY, Vector::ZERO, segment, POLE_RADIUS),
+        Dynamics::Pybullet => bullet::capsule_mass_properties(DENSITY, segment, POLE_RADIUS),
+    }
 }
 
-/// Mass properties of the cart in its body frame (capsule along the slider, centred).
+/// Mass properties of the cart in its body frame (capsule along the slider, centred). Both models
+/// use the exact capsule: the cart only slides, so its inertia never enters (its mass is the
+/// same in both).
 fn cart_mass_properties() -> MassProperties {
     MassProperties::from_capsule(
         DENSITY,
@@ -121,8 +130,8 @@ struct Mechanics {
 }
 
 impl Mechanics {
-    fn new() -> Mechanics {
-        let pole = pole_mass_properties();
+    fn new(dynamics: Dynamics) -> Mechanics {
+        let pole = pole_mass_properties(dynamics);
         Mechanics {
             cart_mass: cart_mass_properties().mass(),
             pole_mass: pole.mass(),
@@ -149,6 +158,35 @@ impl Mechanics {
         (kinetic, potential)
     }
 
+    /// Joint-space mass matrix in [x, θ, γ] at coordinates `q`.
+    fn mass_matrix(&self, q: [f32; 3]) -> [[f32; 3]; 3] {
+        let (h, l, m, i) = (self.com, POLE_LENGTH, self.pole_mass, self.inertia);
+        let (c1, c2, cg) = (q[1].cos(), (q[1] + q[2]).cos(), q[2].cos());
+        // Pole 2 about its own hinge, and the coupling of the two poles.
+        let (d, b) = (m * h * h + i, m * l * h * cg);
+        let xt = m * (h + l) * c1 + m * h * c2;
+        let tt = m * h * h + i + m * l * l + 2.0 * b + d;
+        [[self.total_mass(), xt, m * h * c2], [xt, tt, b + d], [m * h * c2, b + d, d]]
+    }
+
+    /// Generalised forces [slider N, θ N·m, γ N·m] of btMultiBody's link damping at coordinates
+    /// `q` and velocities `qd`: each link's damping force at its centre of mass and damping
+    /// torque, mapped through the link's Jacobian (the cart slides without turning).
+    fn link_damping(&self, q: [f32; 3], qd: [f32; 3]) -> [f32; 3] {
+        let (h, l, m, i) = (self.com, POLE_LENGTH, self.pole_mass, self.inertia);
+        let phid = qd[1] + qd[2];
+        let (s1, c1) = q[1].sin_cos();
+        let (s2, c2) = (q[1] + q[2]).sin_cos();
+        let cart = bullet::damping_force(self.cart_mass, [qd[0], 0.0]);
+        let f1 = bullet::damping_force(m, [qd[0] + h * c1 * qd[1], -h * s1 * qd[1]]);
+        let f2 = bullet::damping_force(m, [qd[0] + l * c1 * qd[1] + h * c2 * phid, -l * s1 * qd[1] - h * s2 * phid]);
+        // In the absolute pole angles θ and φ = θ + γ first, then γ's share is φ's.
+        let phi = f2[0] * h * c2 - f2[1] * h * s2 + bullet::damping_torque(i, phid);
+        let theta =
+            f1[0] * h * c1 - f1[1] * h * s1 + f2[0] * l * c1 - f2[1] * l * s1 + bullet::damping_torque(i, qd[1]);
+        [cart[0] + f1[0] + f2[0], theta + phi, phi]
+    }
+
     /// Total mass, kg (the inertia of a rigid translation along the slider).
     fn total_mass(&self) -> f32 {
         self.cart_mass + 2.0 * self.pole_mass
@@ -162,14 +200,16 @@ impl Mechanics {
     }
 }
 
-/// Builds `chain` stepped at `physics_dt_s` in `substeps` rapier substeps, with coordinates `q`
-/// ([x, θ, γ] or [θ], m and rad) and zero velocities.
+/// Builds `chain` of model `dynamics` stepped at `physics_dt_s` in `substeps` rapier substeps,
+/// with coordinates `q` ([x, θ, γ] or [θ], m and rad) and zero velocities.
 ///
+/// Under `Pybullet` rapier's slider limit is left out: [`DoublePendulum`]'s step applies
+/// Bullet's soft limit instead.
 /// Every hinge turns about -z so that a positive angle tilts its pole towards +x (PyBullet's
 /// convention). There are no colliders: the links must not touch each other (as in PyBullet)
 /// and nothing else is in the scene. Rapier's default multibody damping (0.1 on angular DoFs)
 /// is zeroed: the task has none.
-pub(crate) fn build_scene(physics_dt_s: f32, substeps: usize, chain: Chain, q: &[f32]) -> Scene {
+pub(crate) fn build_scene(physics_dt_s: f32, substeps: usize, chain: Chain, q: &[f32], dynamics: Dynamics) -> Scene {
     let params = IntegrationParameters {
         dt: physics_dt_s,
         num_solver_iterations: substeps.max(1),
@@ -196,10 +236,12 @@ pub(crate) fn build_scene(physics_dt_s: f32, substeps: usize, chain: Chain, q: &
     let (links, coords) = match chain {
         Chain::CartDoublePole => {
             let cart = add_body(&mut bodies, Vector::ZERO, cart_mass_properties());
-            let pole1 = add_body(&mut bodies, Vector::ZERO, pole_mass_properties());
-            let pole2 = add_body(&mut bodies, Vector::new(0.0, POLE_LENGTH, 0.0), pole_mass_properties());
-            let slider =
-                PrismaticJointBuilder::new(Vector::X).limits([-SLIDER_LIMIT, SLIDER_LIMIT]).contacts_enabled(false);
+            let pole1 = add_body(&mut bodies, Vector::ZERO, pole_mass_properties(dynamics));
+            let pole2 = add_body(&mut bodies, Vector::new(0.0, POLE_LENGTH, 0.0), pole_mass_properties(dynamics));
+            let mut slider = PrismaticJointBuilder::new(Vector::X).contacts_enabled(false);
+            if dynamics == Dynamics::Geometry {
+                slider = slider.limits([-SLIDER_LIMIT, SLIDER_LIMIT]);
+            }
             multibody_joints
                 .insert(base, cart, slider, true)
                 .expect("a fixed base and a fresh body should form a multibody");
@@ -209,7 +251,7 @@ pub(crate) fn build_scene(physics_dt_s: f32, substeps: usize, chain: Chain, q: &
             (vec![cart, pole1, pole2], vec![PRISMATIC_COORD, REVOLUTE_COORD, REVOLUTE_COORD])
         }
         Chain::SinglePole => {
-            let pole = add_body(&mut bodies, Vector::ZERO, pole_mass_properties());
+            let pole = add_body(&mut bodies, Vector::ZERO, pole_mass_properties(dynamics));
             multibody_joints
                 .insert(base, pole, hinge(), true)
                 .expect("a fixed base and a fresh body should form a multibody");
@@ -324,6 +366,35 @@ impl Scene {
         cart.add_force(Vector::new(force, 0.0, 0.0), false);
     }
 
+    /// Replaces the user forces with the generalised forces `f` = [slider N, θ N·m, γ N·m]: the
+    /// slider force on the cart, and each hinge's torque on its pole with the reaction on the
+    /// one before (the cart cannot turn, so pole 1's hinge reacts into the rail).
+    fn set_generalized_forces(&mut self, f: [f32; 3]) {
+        let cart = &mut self.bodies[self.links[0]];
+        cart.reset_forces(false);
+        cart.add_force(Vector::new(f[0], 0.0, 0.0), false);
+        // The hinges turn about -z: a positive generalised torque is a -z body torque.
+        let pole1 = &mut self.bodies[self.links[1]];
+        pole1.reset_torques(false);
+        pole1.add_torque(Vector::new(0.0, 0.0, f[2] - f[1]), false);
+        let pole2 = &mut self.bodies[self.links[2]];
+        pole2.reset_torques(false);
+        pole2.add_torque(Vector::new(0.0, 0.0, -f[2]), false);
+    }
+
+    /// Moves the coordinates by `disp` (one per link) and the bodies with them.
+    fn displace(&mut self, disp: &[f32]) {
+        let mut d = vec![0.0; self.dofs.len()];
+        for (&dof, &x) in self.dofs.iter().zip(disp) {
+            d[dof] = x;
+        }
+        let mb =
+            self.multibody_joints.get_multibody_mut(self.multibody).expect("the multibody should stay in the scene");
+        mb.apply_displacements(&d);
+        mb.forward_kinematics(&self.bodies, false);
+        mb.update_rigid_bodies(&mut self.bodies, true);
+    }
+
     /// One physics step of rapier.
     pub(crate) fn step(&mut self) {
         self.pipeline.step(
@@ -344,12 +415,31 @@ impl Scene {
     }
 }
 
+/// Solves the 3×3 system m·x = b (Cramer's rule; the mass matrices are well conditioned).
+fn solve3(m: [[f32; 3]; 3], b: [f32; 3]) -> [f32; 3] {
+    let det = |m: [[f32; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(m);
+    let mut out = [0.0; 3];
+    for (c, o) in out.iter_mut().enumerate() {
+        let mut mc = m;
+        for r in 0..3 {
+            mc[r][c] = b[r];
+        }
+        *o = det(mc) / d;
+    }
+    out
+}
+
 /// Inverted double pendulum on a cart (see the "Inverted double pendulum" section of
 /// `environments.md`). Rebuilds its rapier scene at every reset, so an episode depends only on
 /// the reset draw and the actions: the same seed gives bit-identical episodes.
 pub struct DoublePendulum {
     physics_dt_s: f32,
     substeps: usize,
+    dynamics: Dynamics,
     scene: Scene,
     mechanics: Mechanics,
     /// Slider force currently applied, N.
@@ -359,14 +449,13 @@ pub struct DoublePendulum {
 }
 
 impl DoublePendulum {
-    /// The task with the mechanical model `dynamics` (placeholder: the PyBullet model is being built).
-    pub fn with_dynamics(physics_dt_s: f32, dynamics: common::config::Dynamics) -> DoublePendulum {
-        let _ = dynamics;
-        DoublePendulum::new(physics_dt_s)
+    /// Creates the task with the given physics step (paper: 0.004 s) and mechanical model
+    /// `dynamics` (see `docs/physics.md`), upright and at rest until the first [`Env::reset`].
+    pub fn with_dynamics(physics_dt_s: f32, dynamics: Dynamics) -> DoublePendulum {
+        Self::build(physics_dt_s, SUBSTEPS, dynamics)
     }
 
-    /// Creates the task with the given physics step (paper: 0.004 s), upright and at rest until
-    /// the first [`Env::reset`].
+    /// Creates the task with the geometry model (see [`DoublePendulum::with_dynamics`]).
     pub fn new(physics_dt_s: f32) -> DoublePendulum {
         Self::with_substeps(physics_dt_s, SUBSTEPS)
     }
@@ -374,12 +463,17 @@ impl DoublePendulum {
     /// As [`DoublePendulum::new`] with `substeps` rapier substeps per physics step (validation
     /// and benchmarks compare settings with this).
     pub fn with_substeps(physics_dt_s: f32, substeps: usize) -> DoublePendulum {
+        Self::build(physics_dt_s, substeps, Dynamics::Geometry)
+    }
+
+    fn build(physics_dt_s: f32, substeps: usize, dynamics: Dynamics) -> DoublePendulum {
         debug_assert!(physics_dt_s > 0.0, "the physics step should be positive");
         DoublePendulum {
             physics_dt_s,
             substeps,
-            scene: build_scene(physics_dt_s, substeps, Chain::CartDoublePole, &[0.0; 3]),
-            mechanics: Mechanics::new(),
+            dynamics,
+            scene: build_scene(physics_dt_s, substeps, Chain::CartDoublePole, &[0.0; 3], dynamics),
+            mechanics: Mechanics::new(dynamics),
             force: 0.0,
             correct_energy: true,
         }
@@ -394,7 +488,8 @@ impl DoublePendulum {
     /// Starts an episode at cart position `x` (m) and hinge angles `theta`, `gamma` (rad), at
     /// rest with zero force. [`Env::reset`] draws the angles at random.
     pub fn reset_to(&mut self, x: f32, theta: f32, gamma: f32) {
-        self.scene = build_scene(self.physics_dt_s, self.substeps, Chain::CartDoublePole, &[x, theta, gamma]);
+        self.scene =
+            build_scene(self.physics_dt_s, self.substeps, Chain::CartDoublePole, &[x, theta, gamma], self.dynamics);
         self.force = 0.0;
     }
 
@@ -403,45 +498,98 @@ impl DoublePendulum {
     /// Rapier integrates the multibody's Coriolis terms linearly-implicitly, which bleeds energy
     /// from a swinging pendulum (over 5 s from a bent release: -21 % at a 4 ms step, -7 % at
     /// 1 ms, -1.7 % with 8 substeps of 0.5 ms at an eighth of the speed) and leaks horizontal
-    /// momentum, so that a free cart wanders off to its limit. Both are known exactly: only the
-    /// slider force F acts along the rail (gravity is in the energy, the hinges have no
-    /// friction), so over one step the momentum gains F·dt and the energy F·Δx. After rapier's
-    /// step the velocities q' = α·u + w (u the rigid translation [1, 0, 0], w carrying no
+    /// momentum, so that a free cart wanders off to its limit. Both are known exactly: the only
+    /// forces besides gravity (which is in the energy) are the generalised forces Q held over the
+    /// step, the slider force F and, in the PyBullet model, the link damping (evaluated at the
+    /// start-of-step velocities, as Bullet does). So over one step the horizontal momentum gains
+    /// Q_x·dt and the energy the work Q·(q'0 + q'1)·dt/2, the work of a constant force over a
+    /// step whose velocity goes from q'0 to q'1 (F·Δx of the end-of-step displacement would
+    /// credit F·q'1·dt, overstating every push by ≈ F²·dt²/2m: that was a bug). After rapier's
+    /// step the velocities q' = α·u + s·w (u the rigid translation [1, 0, 0], w carrying no
     /// momentum, so the two are orthogonal in kinetic energy) get α set to restore the momentum
-    /// and w scaled to restore the energy. Positions stay rapier's, w keeps its direction, so no
-    /// motion is invented. Next to a slider limit both stand aside: the limit's inelastic stop
-    /// really takes momentum and energy out.
+    /// and s solved (a quadratic, since the work depends on the end velocity) to restore the
+    /// energy. Positions stay rapier's, w keeps its direction, so no motion is invented. When a
+    /// slider limit acts both stand aside: its inelastic stop really takes momentum and energy
+    /// out.
     fn physics_step(&mut self) {
         let (q, qd) = (self.coords(), self.velocities());
         let mech = self.mechanics;
+        let dt = self.physics_dt_s;
+        let forces = match self.dynamics {
+            Dynamics::Geometry => [self.force, 0.0, 0.0],
+            Dynamics::Pybullet => {
+                let d = mech.link_damping(q, qd);
+                let forces = [self.force + d[0], d[1], d[2]];
+                self.scene.set_generalized_forces(forces);
+                forces
+            }
+        };
         let (k0, p0) = mech.energies(q, qd);
         let momentum0 = mech.momentum(q, qd);
         self.scene.step();
-        if !self.correct_energy {
+        let limited = match self.dynamics {
+            Dynamics::Geometry => {
+                let x1 = self.scene.coord(0);
+                q[0].abs().max(x1.abs()) > SLIDER_LIMIT - LIMIT_MARGIN
+            }
+            Dynamics::Pybullet => self.bullet_slider_limit(q),
+        };
+        if limited || !self.correct_energy {
             return;
         }
         let (q1, mut qd1) = (self.coords(), self.velocities());
-        if q[0].abs().max(q1[0].abs()) > SLIDER_LIMIT - LIMIT_MARGIN {
-            return;
-        }
         let total = mech.total_mass();
-        let momentum = momentum0 + self.force * self.physics_dt_s;
+        let momentum = momentum0 + forces[0] * dt;
         qd1[0] += (momentum - mech.momentum(q1, qd1)) / total;
         let alpha = momentum / total;
         let translation = 0.5 * total * alpha * alpha;
         let (k1, p1) = mech.energies(q1, qd1);
+        // ½·wᵀMw, w = q'1 - α·u.
         let internal = k1 - translation;
-        let target = k0 + p0 + self.force * (q1[0] - q[0]) - p1 - translation;
+        let w = [qd1[0] - alpha, qd1[1], qd1[2]];
+        let power = |v: [f32; 3]| forces[0] * v[0] + forces[1] * v[1] + forces[2] * v[2];
+        // Energy balance for the end velocity α·u + s·w:
+        // p1 + translation + s²·internal = k0 + p0 + dt/2·(Q·q'0 + α·Q_x + s·Q·w).
+        let b = 0.5 * dt * power(w);
+        let c = k0 + p0 + 0.5 * dt * (power(qd) + alpha * forces[0]) - p1 - translation;
+        let discriminant = b * b + 4.0 * internal * c;
         let mut corrected = qd1;
         // Only small per-step corrections are the integrator's bias; anything larger (never
         // seen) is left to rapier rather than amplified.
-        if internal > 1e-9 && target > 0.0 {
-            let scale = (target / internal).sqrt();
+        if internal > 1e-9 && discriminant >= 0.0 {
+            let scale = (b + discriminant.sqrt()) / (2.0 * internal);
             if (scale - 1.0).abs() < 0.05 {
-                corrected = [alpha + scale * (qd1[0] - alpha), scale * qd1[1], scale * qd1[2]];
+                corrected = [alpha + scale * w[0], scale * w[1], scale * w[2]];
             }
         }
         self.scene.set_velocities(&corrected);
+    }
+
+    /// Bullet's slider limit after rapier's step of the PyBullet model (see `Reacher`'s soft
+    /// elbow for the rule): a cart that starts the step at `q` past ±1 m gets an impulse that
+    /// sets its outward velocity to a push-back of 0.2 × the overshoot per step (nothing once
+    /// the overshoot exceeds 0.04 m), its positions moved with the velocity change. Returns
+    /// whether it acted.
+    fn bullet_slider_limit(&mut self, q: [f32; 3]) -> bool {
+        let dt = self.physics_dt_s;
+        let overshoot = q[0].abs() - SLIDER_LIMIT;
+        if overshoot <= 0.0 {
+            return false;
+        }
+        let v = self.velocities();
+        let inward = -q[0].signum();
+        let push_back = if overshoot < LIMIT_PUSH_DEPTH { LIMIT_ERP * overshoot / dt } else { 0.0 };
+        // Velocity change per unit slider impulse, M⁻¹·e_x (its first entry is the inverse
+        // effective mass of the slider).
+        let u = solve3(self.mechanics.mass_matrix(q), [1.0, 0.0, 0.0]);
+        let impulse = ((push_back - inward * v[0]) / u[0]).max(0.0) * inward;
+        if impulse == 0.0 {
+            return false;
+        }
+        let dv = [u[0] * impulse, u[1] * impulse, u[2] * impulse];
+        self.scene.set_velocities(&[v[0] + dv[0], v[1] + dv[1], v[2] + dv[2]]);
+        self.scene.displace(&[dv[0] * dt, dv[1] * dt, dv[2] * dt]);
+        true
     }
 
     /// Coordinates [x, θ, γ] (m, rad, rad; γ relative to pole 1).
@@ -645,7 +793,7 @@ mod tests {
         env.step();
         let [mc, m1, m2] = env.masses();
         let l = POLE_LENGTH;
-        let i_c = pole_mass_properties().reconstruct_inertia_matrix().z_axis.z; // about the com
+        let i_c = pole_mass_properties(Dynamics::Geometry).reconstruct_inertia_matrix().z_axis.z; // about the com
         // Generalised coordinates [x, θ, γ], upright, zero velocity.
         let (h1, h2) = (l / 2.0, l / 2.0);
         let m = [
@@ -659,23 +807,6 @@ mod tests {
             let got = v[i] / 0.0005;
             assert!((got - want[i]).abs() < 0.02 * want[i].abs(), "dof {i}: {got} vs {}", want[i]);
         }
-    }
-
-    fn solve3(m: [[f32; 3]; 3], b: [f32; 3]) -> [f32; 3] {
-        let det = |m: [[f32; 3]; 3]| {
-            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-        };
-        let d = det(m);
-        let mut out = [0.0; 3];
-        for (c, o) in out.iter_mut().enumerate() {
-            let mut mc = m;
-            for r in 0..3 {
-                mc[r][c] = b[r];
-            }
-            *o = det(mc) / d;
-        }
-        out
     }
 
     #[test]
@@ -704,13 +835,14 @@ mod tests {
 
     #[test]
     fn single_pendulum_small_oscillation_period_matches_the_formula() {
-        let mprops = pole_mass_properties();
+        let mprops = pole_mass_properties(Dynamics::Geometry);
         let m = mprops.mass();
         let l = mprops.local_com.y;
         let inertia = mprops.reconstruct_inertia_matrix().z_axis.z + m * l * l;
         // Hanging down: θ = π, small amplitude.
         let want = 2.0 * std::f32::consts::PI * (inertia / (m * GRAVITY * l)).sqrt();
-        let mut scene = build_scene(DT, SUBSTEPS, Chain::SinglePole, &[std::f32::consts::PI - 0.05]);
+        let mut scene =
+            build_scene(DT, SUBSTEPS, Chain::SinglePole, &[std::f32::consts::PI - 0.05], Dynamics::Geometry);
         // Time the upward crossings of θ = π (linear interpolation between steps) over 10 periods.
         let mut crossings = Vec::new();
         let mut prev = scene.coord(0) - std::f32::consts::PI;
@@ -783,16 +915,21 @@ mod tests {
         let x0 = env.coords()[0];
         let e0 = textbook_energy(&env);
         env.set_action(&[0.05]);
-        let mut worst: f32 = 0.0;
+        let (mut worst, mut worst_displacement): (f32, f32) = (0.0, 0.0);
+        // The work of the constant 10 N over each step, from the cart's velocities at its ends.
+        let (mut work, mut xd) = (0.0, env.velocities()[0]);
         for _ in 0..250 {
             env.step();
             let x = env.coords()[0];
             assert!(x.abs() < SLIDER_LIMIT - 0.05, "the cart should stay off its limits: x {x}");
-            let want = e0 + 10.0 * (x - x0);
-            worst = worst.max((textbook_energy(&env) - want).abs());
+            let xd_now = env.velocities()[0];
+            work += 10.0 * DT * 0.5 * (xd + xd_now);
+            xd = xd_now;
+            worst = worst.max((textbook_energy(&env) - e0 - work).abs());
+            worst_displacement = worst_displacement.max((textbook_energy(&env) - e0 - 10.0 * (x - x0)).abs());
         }
-        println!("pushed cart: worst energy error {worst} J");
-        assert!(worst < 0.01 * e0.abs().max(1.0) + 0.5, "energy error {worst} J");
+        println!("pushed cart: worst energy error {worst} J (against F·Δx: {worst_displacement} J)");
+        assert!(worst < 0.01, "energy error {worst} J");
     }
 
     #[test]
@@ -885,5 +1022,283 @@ mod tests {
             println!("full force {a}: max |x| {reached}");
             assert!(reached > SLIDER_LIMIT - 0.01 && reached < SLIDER_LIMIT + 0.05, "max |x| {reached}");
         }
+    }
+
+    /// An independent model of the cart and its two poles: Lagrange's equations in the absolute
+    /// pole angles (θ, φ = θ + γ) written out by hand, with the textbook capsule's inertia or
+    /// Bullet's box formula, btMultiBody's damping, in f64, integrated with RK4 at a small step
+    /// (no slider limit: the episodes checked stay off it).
+    #[derive(Debug, Clone, Copy)]
+    struct Lagrangian {
+        cart_mass: f64,
+        pole_mass: f64,
+        /// Pole inertia about its centre of mass, kg·m².
+        inertia: f64,
+        /// Link damping (0 for the geometry model).
+        k: f64,
+    }
+
+    impl Lagrangian {
+        fn new(dynamics: Dynamics) -> Lagrangian {
+            use std::f64::consts::PI;
+            let (r, len) = (f64::from(POLE_RADIUS), f64::from(POLE_LENGTH));
+            let m_cyl = 1000.0 * PI * r * r * len;
+            let m_hemi = 1000.0 * 2.0 / 3.0 * PI * r * r * r;
+            let m = m_cyl + 2.0 * m_hemi;
+            let (inertia, k) = match dynamics {
+                Dynamics::Geometry => (
+                    m_cyl * (len * len / 12.0 + r * r / 4.0)
+                        + 2.0 * m_hemi * (2.0 * r * r / 5.0 + len * len / 4.0 + 3.0 * len * r / 8.0),
+                    0.0,
+                ),
+                // Bounding box of half-extents (len/2 + r, r, r), each grown by 0.04 m.
+                Dynamics::Pybullet => (m / 3.0 * ((len / 2.0 + r + 0.04).powi(2) + (r + 0.04).powi(2)), 0.04),
+            };
+            let (rc, hc) = (f64::from(CART_RADIUS), 2.0 * f64::from(CART_HALF_LENGTH));
+            let cart_mass = 1000.0 * PI * rc * rc * hc + 1000.0 * 4.0 / 3.0 * PI * rc * rc * rc;
+            Lagrangian { cart_mass, pole_mass: m, inertia, k }
+        }
+
+        /// Accelerations [x'', θ'', φ''] at state s = [x, θ, φ, x', θ', φ'] under slider force f.
+        fn accelerations(&self, s: [f64; 6], f: f64) -> [f64; 3] {
+            let (m, i, g) = (self.pole_mass, self.inertia, f64::from(GRAVITY));
+            let (l, h) = (f64::from(POLE_LENGTH), f64::from(POLE_LENGTH) / 2.0);
+            let [_, th, ph, xd, thd, phd] = s;
+            let (s1, c1, s2, c2) = (th.sin(), th.cos(), ph.sin(), ph.cos());
+            let (sd, cd) = ((th - ph).sin(), (th - ph).cos());
+            // Damping: −m·v·k(1 + |v|) at each centre of mass, −I·ω·k(1 + |ω|) on each pole.
+            let drag = |mass: f64, v: [f64; 2]| {
+                let c = -mass * self.k * (1.0 + (v[0] * v[0] + v[1] * v[1]).sqrt());
+                [c * v[0], c * v[1]]
+            };
+            let fc = drag(self.cart_mass, [xd, 0.0]);
+            let f1 = drag(m, [xd + h * c1 * thd, -h * s1 * thd]);
+            let f2 = drag(m, [xd + l * c1 * thd + h * c2 * phd, -l * s1 * thd - h * s2 * phd]);
+            let q = [
+                f + fc[0] + f1[0] + f2[0],
+                f1[0] * h * c1 - f1[1] * h * s1 + f2[0] * l * c1
+                    - f2[1] * l * s1
+                    - i * thd * self.k * (1.0 + thd.abs()),
+                f2[0] * h * c2 - f2[1] * h * s2 - i * phd * self.k * (1.0 + phd.abs()),
+            ];
+            let (a, b, d) = (m * h * h + i + m * l * l, m * l * h, m * h * h + i);
+            let mm = [
+                [self.cart_mass + 2.0 * m, m * (h + l) * c1, m * h * c2],
+                [m * (h + l) * c1, a, b * cd],
+                [m * h * c2, b * cd, d],
+            ];
+            let rhs = [
+                q[0] + m * (h + l) * s1 * thd * thd + m * h * s2 * phd * phd,
+                q[1] - b * sd * phd * phd + m * g * (h + l) * s1,
+                q[2] + b * sd * thd * thd + m * g * h * s2,
+            ];
+            // Gaussian elimination (the mass matrix is symmetric positive definite).
+            let mut aug: [[f64; 4]; 3] = std::array::from_fn(|r| [mm[r][0], mm[r][1], mm[r][2], rhs[r]]);
+            for c in 0..3 {
+                for r in c + 1..3 {
+                    let pivot = aug[c];
+                    let factor = aug[r][c] / pivot[c];
+                    for (a, p) in aug[r].iter_mut().zip(pivot).skip(c) {
+                        *a -= factor * p;
+                    }
+                }
+            }
+            let mut x = [0.0; 3];
+            for r in (0..3).rev() {
+                x[r] = (aug[r][3] - (r + 1..3).map(|k| aug[r][k] * x[k]).sum::<f64>()) / aug[r][r];
+            }
+            x
+        }
+
+        /// One RK4 step of `dt` under slider force `f`.
+        fn rk4(&self, s: [f64; 6], f: f64, dt: f64) -> [f64; 6] {
+            let deriv = |s: [f64; 6]| {
+                let a = self.accelerations(s, f);
+                [s[3], s[4], s[5], a[0], a[1], a[2]]
+            };
+            let add = |s: [f64; 6], d: [f64; 6], h: f64| std::array::from_fn(|i| s[i] + h * d[i]);
+            let k1 = deriv(s);
+            let k2 = deriv(add(s, k1, dt / 2.0));
+            let k3 = deriv(add(s, k2, dt / 2.0));
+            let k4 = deriv(add(s, k3, dt));
+            std::array::from_fn(|i| s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
+        }
+
+        /// Physics steps of `dt` until pole 2's centre of mass + 0.3 m is at or below 1 m
+        /// (checked after each step, as the env does), from rest at (θ, γ) with the slider
+        /// force `forces[n]` in step n; `None` if the cart reaches a slider limit first or the
+        /// forces run out.
+        fn episode_length(&self, theta: f32, gamma: f32, forces: &[f32], dt: f32) -> Option<usize> {
+            const SUBSTEPS: usize = 16;
+            let (l, h) = (f64::from(POLE_LENGTH), f64::from(POLE_LENGTH) / 2.0);
+            let mut s = [0.0, f64::from(theta), f64::from(theta + gamma), 0.0, 0.0, 0.0];
+            for (n, &f) in forces.iter().enumerate() {
+                for _ in 0..SUBSTEPS {
+                    s = self.rk4(s, f64::from(f), f64::from(dt) / SUBSTEPS as f64);
+                }
+                if s[0].abs() > f64::from(SLIDER_LIMIT) - 0.05 {
+                    return None;
+                }
+                if l * s[1].cos() + h * s[2].cos() + f64::from(HEIGHT_OFFSET) <= f64::from(FALLEN_HEIGHT) {
+                    return Some(n + 1);
+                }
+            }
+            None
+        }
+    }
+
+    /// Random episodes of the env of model `dynamics` at 4 ms beside the Lagrangian's: each
+    /// from a reset drawn as `Env::reset` draws it, under uniform random actions in [-1, 1] held
+    /// for 4 physics steps (δt = 16 ms) from a fixed seed. Returns the pairs of episode lengths
+    /// (env, model) in physics steps, episodes where either cart came near a slider limit left
+    /// out.
+    fn paired_episode_lengths(dynamics: Dynamics, episodes: u64) -> Vec<(usize, usize)> {
+        let model = Lagrangian::new(dynamics);
+        let mut env = DoublePendulum::with_dynamics(DT, dynamics);
+        let mut pairs = Vec::new();
+        for seed in 0..episodes {
+            let mut rng = ChaCha8Rng::seed_from_u64(1000 + seed);
+            let (theta, gamma) =
+                (rng.random_range(-RESET_ANGLE..RESET_ANGLE), rng.random_range(-RESET_ANGLE..RESET_ANGLE));
+            let actions: Vec<f32> = (0..250).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let forces: Vec<f32> = actions.iter().flat_map(|&a| [MAX_FORCE * a; 4]).collect();
+            env.reset_to(0.0, theta, gamma);
+            let mut length = None;
+            let mut near_limit = false;
+            for n in 0..forces.len() {
+                env.set_action(&[actions[n / 4]]);
+                let step = env.step();
+                near_limit |= env.coords()[0].abs() > SLIDER_LIMIT - 0.05;
+                if step.terminated {
+                    length = Some(n + 1);
+                    break;
+                }
+            }
+            if let (Some(got), Some(want), false) =
+                (length, model.episode_length(theta, gamma, &forces, DT), near_limit)
+            {
+                pairs.push((got, want));
+            }
+        }
+        pairs
+    }
+
+    #[test]
+    fn random_episodes_last_as_long_as_in_an_independent_model() {
+        // The energy correction once credited each push with F·Δx of the end-of-step
+        // displacement; under random pushes that pumps energy in and episodes ended ≈ 8 % early.
+        // Individual episodes are chaotic, so the check is on the mean length of many.
+        for dynamics in [Dynamics::Geometry, Dynamics::Pybullet] {
+            let pairs = paired_episode_lengths(dynamics, 300);
+            let n = pairs.len() as f64;
+            let env_mean = pairs.iter().map(|p| p.0 as f64).sum::<f64>() / n;
+            let model_mean = pairs.iter().map(|p| p.1 as f64).sum::<f64>() / n;
+            let relative = (env_mean - model_mean) / model_mean;
+            let spread = (pairs.iter().map(|p| (p.0 as f64 - p.1 as f64 - env_mean + model_mean).powi(2)).sum::<f64>()
+                / (n - 1.0))
+                .sqrt();
+            println!(
+                "{}: {} episodes, mean length {env_mean:.2} steps, model {model_mean:.2} ({:+.2} %, standard error \
+                 {:.2} %)",
+                dynamics.name(),
+                pairs.len(),
+                100.0 * relative,
+                100.0 * spread / n.sqrt() / model_mean
+            );
+            assert!(pairs.len() > 250, "too few episodes stayed off the limits: {}", pairs.len());
+            assert!(
+                relative.abs() < 0.02,
+                "{}: mean episode length off by {:+.2} %",
+                dynamics.name(),
+                100.0 * relative
+            );
+        }
+    }
+
+    /// PyBullet 3.2.7's traces (copied from `shared/reference/`, see `probes/README.md`).
+    const PROBES: &str = include_str!("probes/pybullet-pendulum-probes.csv");
+
+    /// How probe `name` of the env of model `dynamics` compares with PyBullet's: (the env's
+    /// termination step, PyBullet's, RMS error of [x, θ, γ] over the probe's rows). `release`
+    /// starts at θ = 0.05 with zero force, `push_a0.25` and `push_a-1` upright with that constant
+    /// action; the env keeps stepping past its own termination so that every row is compared.
+    fn pendulum_probe(dynamics: Dynamics, name: &str) -> (Option<usize>, usize, [f32; 3]) {
+        let mut lines = PROBES.lines();
+        assert_eq!(
+            lines.next(),
+            Some("probe,t_s,x,theta,gamma,x_dot,theta_dot,gamma_dot,y_plus_0.3,terminated"),
+            "probe file header"
+        );
+        let rows: Vec<(usize, [f32; 3], bool)> = lines
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|f| f[0] == name)
+            .map(|f| {
+                let x = |i: usize| f[i].parse::<f32>().expect("probe fields should be numbers");
+                ((x(1) / DT).round() as usize, [x(2), x(3), x(4)], f[9] == "1")
+            })
+            .collect();
+        assert!(rows.len() > 10, "probe {name} should have rows");
+        let pybullet_end = rows.iter().find(|r| r.2).expect("every probe ends in a termination").0;
+        let (theta, action) = match name {
+            "release" => (0.05, 0.0),
+            "push_a0.25" => (0.0, 0.25),
+            "push_a-1" => (0.0, -1.0),
+            _ => panic!("unknown probe {name}"),
+        };
+        let mut env = DoublePendulum::with_dynamics(DT, dynamics);
+        env.reset_to(0.0, theta, 0.0);
+        env.set_action(&[action]);
+        let (mut ended, mut step, mut sum) = (None, 0, [0.0f32; 3]);
+        for &(at, want, _) in &rows {
+            while step < at {
+                step += 1;
+                if env.step().terminated && ended.is_none() {
+                    ended = Some(step);
+                }
+            }
+            let got = env.coords();
+            for j in 0..3 {
+                sum[j] += (got[j] - want[j]).powi(2);
+            }
+        }
+        let n = rows.len() as f32;
+        (ended, pybullet_end, sum.map(|e| (e / n).sqrt()))
+    }
+
+    #[test]
+    fn pybullet_model_falls_like_pybullet_and_the_geometry_does_not() {
+        for name in ["release", "push_a0.25", "push_a-1"] {
+            let (ended, pybullet_end, rms) = pendulum_probe(Dynamics::Pybullet, name);
+            let (geometry_ended, _, geometry_rms) = pendulum_probe(Dynamics::Geometry, name);
+            println!(
+                "probe {name}: PyBullet terminates at step {pybullet_end}; pybullet model at {ended:?}, RMS [x, θ, γ] \
+                 {rms:?}; geometry at {geometry_ended:?}, RMS {geometry_rms:?}"
+            );
+            let ended = ended.expect("the pybullet model should terminate within the probe");
+            // PyBullet's env tests the height of the step before (its link state lags a step),
+            // so a model that matched it exactly would terminate one step earlier.
+            assert!(ended.abs_diff(pybullet_end) <= 3, "probe {name}: terminated at {ended}, PyBullet {pybullet_end}");
+            assert!(rms[1] < 0.03 && rms[2] < 0.03, "probe {name}: RMS error of θ, γ {rms:?} rad");
+        }
+        // The released pendulum tells the models apart: the lighter exact poles fall sooner.
+        let (geometry_ended, pybullet_end, _) = pendulum_probe(Dynamics::Geometry, "release");
+        let geometry_ended = geometry_ended.expect("the geometry model should terminate within the probe");
+        assert!(geometry_ended + 6 < pybullet_end, "geometry terminated at {geometry_ended}, PyBullet {pybullet_end}");
+    }
+
+    #[test]
+    fn pybullet_slider_limit_stops_the_cart_softly() {
+        // Full force into the limit: the cart overshoots by up to x'·dt, is pushed back and held.
+        let mut env = DoublePendulum::with_dynamics(DT, Dynamics::Pybullet);
+        env.reset_to(0.0, 0.0, 0.0);
+        env.set_action(&[1.0]);
+        let mut reached: f32 = 0.0;
+        for _ in 0..500 {
+            env.step();
+            reached = reached.max(env.coords()[0]);
+        }
+        println!("pybullet model, full force: max x {reached} m, x at the end {}", env.coords()[0]);
+        assert!(reached > SLIDER_LIMIT && reached < SLIDER_LIMIT + 0.04, "max x {reached}");
+        assert!((env.coords()[0] - SLIDER_LIMIT).abs() < 0.01, "held at the limit: x {}", env.coords()[0]);
     }
 }
