@@ -10,7 +10,7 @@ SCHEME  ?= dt-aware
 ARGS    ?=
 BIN     := target/release
 
-.PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo experiment
+.PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo experiment results
 
 build:
 	$(CARGO) build --release --bins
@@ -90,3 +90,8 @@ PRESET  ?= quick
 JOBS    ?= $(shell nproc 2>/dev/null || echo 1)
 experiment: build
 	$(BIN)/learner sweep --spec configs/experiments/$(EXP).toml --preset $(PRESET) --jobs $(JOBS) $(ARGS)
+
+## docs/results.md and docs/figures/claims.csv from the sweep CSVs (both presets): copies the
+## finished sweeps of runs/experiments into docs/figures first.
+results: build
+	$(BIN)/learner report --collect runs/experiments

@@ -29,6 +29,25 @@ enum Cmd {
     Hparams(HparamsArgs),
     /// Run (or resume) a grid of training runs from a spec, aggregate and plot.
     Sweep(SweepArgs),
+    /// Write docs/results.md and docs/figures/claims.csv from the committed sweep CSVs.
+    Report(ReportArgs),
+}
+
+#[derive(Debug, Args)]
+struct ReportArgs {
+    /// Folder of the committed sweep CSVs and figures.
+    #[arg(long, default_value = "docs/figures")]
+    figures: PathBuf,
+    /// The page to write.
+    #[arg(long, default_value = "docs/results.md")]
+    out: PathBuf,
+    /// Only check that the page and claims.csv are what the CSVs give (exit 1 if not).
+    #[arg(long)]
+    check: bool,
+    /// First copy the finished sweeps' CSVs and figures from this folder of sweep folders
+    /// (e.g. runs/experiments) into --figures.
+    #[arg(long)]
+    collect: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -258,6 +277,18 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
         Cmd::Hparams(a) => {
             let r = a.config.resolve()?;
             print!("{}", hparams_report(&r, a.json));
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Report(a) => {
+            if let Some(from) = &a.collect {
+                for s in crate::report::collect(from, &a.figures)? {
+                    println!("copied {s} from {}", from.display());
+                }
+            }
+            crate::report::run(&a.figures, &a.out, a.check)?;
+            if !a.check {
+                println!("wrote {} and {}", a.out.display(), a.figures.join("claims.csv").display());
+            }
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Sweep(a) => {

@@ -7,6 +7,7 @@ pub mod gae;
 pub mod metrics;
 pub mod plot;
 pub mod ppo;
+pub mod report;
 pub mod resume;
 pub mod sweep;
 pub mod train;

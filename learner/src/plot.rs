@@ -376,6 +376,7 @@ mod tests {
                 runs: 2,
                 mean: m,
                 se: 0.5,
+                auc: (m, 0.5),
                 final_mean: m,
                 final_se: 0.5,
                 curve: vec![],

@@ -9,6 +9,11 @@
 //! same, which is the area under the per-episode learning curve divided by its length.
 //! The final return is the same mean over the episodes that ended in the last
 //! [`FINAL_FRACTION`] of the budget: where the learning curve ended up.
+//!
+//! With episodes of varying length (the double pendulum) the per-episode mean weighs a
+//! short failed episode like a long one. The paper's figures average the learning curve over
+//! physics steps instead; [`overall_average_return_auc`] is that area under the curve, and
+//! both are written (`overall_average_return`, `overall_average_return_auc`).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -72,6 +77,26 @@ pub fn overall_average_return(rows: &[UpdateEpisodes]) -> Option<f64> {
     (n > 0).then(|| sum / n as f64)
 }
 
+/// The area under the learning curve over physics steps divided by its length: from each
+/// update's end back to the previous one the curve is the mean return of the episodes that
+/// ended in the update (an update that ended none keeps the last value; the stretch before
+/// the first episode end has no value and is left out). `None` when no episode ended.
+pub fn overall_average_return_auc(rows: &[UpdateEpisodes]) -> Option<f64> {
+    let (mut prev, mut current, mut area, mut len) = (0.0, None, 0.0, 0.0);
+    for r in rows {
+        let span = r.physics_steps - prev;
+        prev = r.physics_steps;
+        if r.episodes > 0 && r.mean_return.is_finite() {
+            current = Some(r.mean_return);
+        }
+        if let Some(c) = current {
+            area += c * span;
+            len += span;
+        }
+    }
+    (len > 0.0).then(|| area / len)
+}
+
 /// The overall average return of the updates that ended after `(1 − fraction)·budget`
 /// physics steps; `None` when no episode ended there.
 pub fn final_return(rows: &[UpdateEpisodes], budget: f64, fraction: f64) -> Option<f64> {
@@ -117,6 +142,8 @@ pub struct RunResult {
     pub overall: f64,
     /// Final return: the last [`FINAL_FRACTION`] of the budget (NaN like `overall`).
     pub final_return: f64,
+    /// [`overall_average_return_auc`] (NaN like `overall`).
+    pub overall_auc: f64,
     /// Episodes that ended.
     pub episodes: u64,
     /// Binned learning curve.
@@ -138,6 +165,8 @@ pub struct CellSummary {
     pub mean: f64,
     /// Its standard error.
     pub se: f64,
+    /// Mean over seeds of the area-under-curve overall average return, and its standard error.
+    pub auc: (f64, f64),
     /// Mean over seeds of the final return.
     pub final_mean: f64,
     /// Its standard error.
@@ -164,6 +193,7 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
             runs.push(RunResult {
                 overall: f64::NAN,
                 final_return: f64::NAN,
+                overall_auc: f64::NAN,
                 episodes: 0,
                 curve: vec![f64::NAN; CURVE_BINS],
                 finished: false,
@@ -174,6 +204,7 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
         runs.push(RunResult {
             overall: overall_average_return(&rows).unwrap_or(f64::NAN),
             final_return: final_return(&rows, r.physics_steps as f64, FINAL_FRACTION).unwrap_or(f64::NAN),
+            overall_auc: overall_average_return_auc(&rows).unwrap_or(f64::NAN),
             episodes: rows.iter().map(|u| u.episodes).sum(),
             curve: binned_curve(&rows, r.physics_steps as f64, CURVE_BINS),
             finished: true,
@@ -193,6 +224,8 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
         let (mean, se, n) = mean_se(&overall);
         let finals: Vec<f64> = mine.iter().filter(|(_, r)| r.finished).map(|(_, r)| r.final_return).collect();
         let (final_mean, final_se, _) = mean_se(&finals);
+        let aucs: Vec<f64> = mine.iter().filter(|(_, r)| r.finished).map(|(_, r)| r.overall_auc).collect();
+        let (auc_mean, auc_se, _) = mean_se(&aucs);
         let budget = mine.first().map_or(1.0, |(i, _)| plan.runs[*i].physics_steps as f64);
         let curve = (0..CURVE_BINS)
             .map(|b| {
@@ -201,7 +234,17 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
                 (budget * (b + 1) as f64 / CURVE_BINS as f64, m, s)
             })
             .collect();
-        cells.push(CellSummary { cell: c.clone(), seeds: mine.len(), runs: n, mean, se, final_mean, final_se, curve });
+        cells.push(CellSummary {
+            cell: c.clone(),
+            seeds: mine.len(),
+            runs: n,
+            mean,
+            se,
+            auc: (auc_mean, auc_se),
+            final_mean,
+            final_se,
+            curve,
+        });
     }
     Ok(Summary { cells, runs })
 }
@@ -213,13 +256,13 @@ fn num(x: f64) -> String {
 /// `summary.csv`: one row per cell.
 pub fn summary_csv(s: &Summary) -> String {
     let mut out = String::from(
-        "cell,task,cycle_time_ms,scheme,batch_size,minibatch_size,batch_size_dt,minibatch_size_dt,batch_time_s,seeds,runs,overall_average_return_mean,overall_average_return_se,final_return_mean,final_return_se\n",
+        "cell,task,cycle_time_ms,scheme,batch_size,minibatch_size,batch_size_dt,minibatch_size_dt,batch_time_s,seeds,runs,overall_average_return_mean,overall_average_return_se,final_return_mean,final_return_se,overall_average_return_auc_mean,overall_average_return_auc_se\n",
     );
     for c in &s.cells {
         let k = &c.cell;
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             k.key,
             k.task.name(),
             k.cycle_time_ms,
@@ -234,7 +277,9 @@ pub fn summary_csv(s: &Summary) -> String {
             num(c.mean),
             num(c.se),
             num(c.final_mean),
-            num(c.final_se)
+            num(c.final_se),
+            num(c.auc.0),
+            num(c.auc.1)
         );
     }
     out
@@ -242,18 +287,21 @@ pub fn summary_csv(s: &Summary) -> String {
 
 /// `runs.csv`: one row per run.
 pub fn runs_csv(plan: &Plan, s: &Summary) -> String {
-    let mut out = String::from("run_id,cell,seed,finished,episodes,overall_average_return,final_return\n");
+    let mut out = String::from(
+        "run_id,cell,seed,finished,episodes,overall_average_return,final_return,overall_average_return_auc\n",
+    );
     for (p, r) in plan.runs.iter().zip(&s.runs) {
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{}",
             p.run_id,
             plan.cells[p.cell].key,
             p.seed,
             u8::from(r.finished),
             r.episodes,
             num(r.overall),
-            num(r.final_return)
+            num(r.final_return),
+            num(r.overall_auc)
         );
     }
     out
@@ -293,6 +341,24 @@ mod tests {
         assert!((f - 0.5).abs() < 1e-12, "{f}");
         assert_eq!(final_return(&rows, 400.0, 0.25), Some(2.0));
         assert_eq!(final_return(&rows[..1], 400.0, 1.0), None);
+    }
+
+    #[test]
+    fn area_under_the_curve_weighs_updates_by_their_physics_steps() {
+        // Updates end at 100 (none), 200 (−10), 300 (−4), 400 (2): the curve is defined from
+        // 100 on, −10 over (100, 200], −4 over (200, 300], 2 over (300, 400]: (−10 − 4 + 2)/3.
+        let rows = parse_metrics(METRICS).expect("parses");
+        let v = overall_average_return_auc(&rows).expect("episodes ended");
+        assert!((v - -4.0).abs() < 1e-12, "{v}");
+        // A long update with one good episode outweighs a short one with many bad ones,
+        // where the per-episode mean does the opposite.
+        let long = [
+            UpdateEpisodes { physics_steps: 100.0, mean_return: -10.0, episodes: 9 },
+            UpdateEpisodes { physics_steps: 1000.0, mean_return: 50.0, episodes: 1 },
+        ];
+        assert!((overall_average_return_auc(&long).expect("ended") - (-1000.0 + 45000.0) / 1000.0).abs() < 1e-9);
+        assert!((overall_average_return(&long).expect("ended") - (-90.0 + 50.0) / 10.0).abs() < 1e-12);
+        assert_eq!(overall_average_return_auc(&rows[..1]), None);
     }
 
     #[test]

@@ -1,0 +1,427 @@
+//! The paper's claims as computations over a preset's figures: each gives a verdict, the
+//! measure it uses and the numbers behind it (written to `claims.csv` and the page).
+
+use super::table::{CellRow, Est, ReportError, Table, cells, curve_at};
+
+/// |z| at or above this is a real difference.
+pub const Z_REAL: f64 = 2.0;
+
+/// Where a claim's "learns slower" is read off the learning curves, in physics steps.
+pub const EARLY_STEPS: f64 = 1_000_000.0;
+
+/// The sweep CSVs of one figure at one preset.
+pub struct Figure {
+    /// `summary.csv` cells.
+    pub cells: Vec<CellRow>,
+    /// `curves.csv`, when committed.
+    pub curves: Option<Table>,
+}
+
+impl Figure {
+    /// Loads `<dir>/<fig>-<preset>-summary.csv` (and `-curves.csv`); `None` when not run.
+    pub fn load(dir: &std::path::Path, fig: &str, preset: &str) -> Result<Option<Figure>, ReportError> {
+        let Some(summary) = Table::read(&dir.join(format!("{fig}-{preset}-summary.csv")))? else {
+            return Ok(None);
+        };
+        let curves = Table::read(&dir.join(format!("{fig}-{preset}-curves.csv")))?;
+        Ok(Some(Figure { cells: cells(&summary)?, curves }))
+    }
+
+    fn cell(&self, scheme: Option<&str>, dt: f64, t: Option<f64>) -> Option<&CellRow> {
+        self.cells.iter().find(|c| {
+            c.dt == dt && scheme.is_none_or(|s| c.scheme == s) && t.is_none_or(|t| (c.batch_time_s - t).abs() < 1e-9)
+        })
+    }
+
+    fn dts(&self) -> Vec<f64> {
+        let mut v: Vec<f64> = self.cells.iter().map(|c| c.dt).collect();
+        v.sort_by(f64::total_cmp);
+        v.dedup();
+        v
+    }
+
+    fn batch_times(&self) -> Vec<f64> {
+        let mut v: Vec<f64> = self.cells.iter().map(|c| c.batch_time_s).collect();
+        v.sort_by(f64::total_cmp);
+        v.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+        v
+    }
+
+    /// Fewest seeds of any cell (a partial sweep has fewer than its preset).
+    pub fn min_seeds(&self) -> usize {
+        self.cells.iter().map(|c| c.seeds).min().unwrap_or(0)
+    }
+}
+
+/// What the numbers say about a claim.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Word {
+    /// Every part of the claim holds at |z| ≥ 2.
+    Supported,
+    /// Some parts hold, others do not.
+    Partly,
+    /// The claimed difference is not there (|z| < 2).
+    NotSupported,
+    /// The opposite difference is there (z ≥ 2 the other way).
+    Opposite,
+    /// The figure was not run at this preset.
+    NotRun,
+}
+
+impl Word {
+    /// As written on the page.
+    pub fn text(self) -> &'static str {
+        match self {
+            Word::Supported => "supported",
+            Word::Partly => "partly supported",
+            Word::NotSupported => "not supported",
+            Word::Opposite => "opposite found",
+            Word::NotRun => "not run",
+        }
+    }
+}
+
+/// One number behind a verdict.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Quantity {
+    /// What it is, e.g. `final return δt 2 − δt 16`.
+    pub name: String,
+    /// The value (and standard error, NaN for counts).
+    pub value: Est,
+}
+
+impl Quantity {
+    fn est(name: impl Into<String>, value: Est) -> Quantity {
+        Quantity { name: name.into(), value }
+    }
+
+    fn count(name: impl Into<String>, n: usize) -> Quantity {
+        Quantity { name: name.into(), value: Est { mean: n as f64, se: f64::NAN } }
+    }
+
+    /// `+1.2 ± 0.3 (z +4.0)`, or the bare count.
+    pub fn show(&self) -> String {
+        let v = self.value;
+        if v.se.is_nan() {
+            format!("{}", v.mean)
+        } else if self.name.contains(" − ") {
+            format!("{:+.1} ± {:.1} (z {:+.1})", v.mean, v.se, v.z())
+        } else {
+            format!("{:.1} ± {:.1}", v.mean, v.se)
+        }
+    }
+}
+
+/// A verdict with its measure and numbers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verdict {
+    /// The verdict.
+    pub word: Word,
+    /// The measure the verdict uses.
+    pub measure: &'static str,
+    /// The numbers, in the order the page shows them.
+    pub numbers: Vec<Quantity>,
+    /// Fewest seeds behind any cell used.
+    pub seeds: usize,
+}
+
+impl Verdict {
+    fn not_run(measure: &'static str) -> Verdict {
+        Verdict { word: Word::NotRun, measure, numbers: Vec::new(), seeds: 0 }
+    }
+}
+
+fn both(a: bool, b: bool) -> Word {
+    match (a, b) {
+        (true, true) => Word::Supported,
+        (false, false) => Word::NotSupported,
+        _ => Word::Partly,
+    }
+}
+
+fn one_sided(z: f64) -> Word {
+    if z <= -Z_REAL {
+        Word::Supported
+    } else if z >= Z_REAL {
+        Word::Opposite
+    } else {
+        Word::NotSupported
+    }
+}
+
+/// Claim 1 (Fig. 1): with default hyper-parameters the smallest δt ends lower than δt0
+/// (final return) and the largest δt is behind δt0 early on (the curve at [`EARLY_STEPS`]).
+pub fn claim1(fig1: Option<&Figure>) -> Result<Verdict, ReportError> {
+    const MEASURE: &str = "final return; learning curve at 1 M physics steps";
+    let Some(f) = fig1 else { return Ok(Verdict::not_run(MEASURE)) };
+    let dts = f.dts();
+    let (Some(&lo), Some(&hi)) = (dts.first(), dts.last()) else { return Ok(Verdict::not_run(MEASURE)) };
+    let (Some(small), Some(reference), Some(large)) =
+        (f.cell(None, lo, None), f.cell(None, 16.0, None), f.cell(None, hi, None))
+    else {
+        return Ok(Verdict::not_run(MEASURE));
+    };
+    let mut numbers = Vec::new();
+    for &dt in &dts {
+        if let Some(c) = f.cell(None, dt, None) {
+            numbers.push(Quantity::est(format!("final return δt {dt}"), c.final_return));
+        }
+    }
+    let d_final = small.final_return.minus(reference.final_return);
+    numbers.push(Quantity::est(format!("final return δt {lo} − δt 16"), d_final));
+    // "Learns more slowly" is read off the curves; without them the claim is not decided.
+    let Some(curves) = &f.curves else { return Ok(Verdict::not_run(MEASURE)) };
+    let (Some((_, l)), Some((_, r))) =
+        (curve_at(curves, &large.key, EARLY_STEPS)?, curve_at(curves, &reference.key, EARLY_STEPS)?)
+    else {
+        return Ok(Verdict::not_run(MEASURE));
+    };
+    let d = l.minus(r);
+    numbers.push(Quantity::est(format!("return at 1 M steps δt {hi} − δt 16"), d));
+    let early_ok = d.z() <= -Z_REAL;
+    let seeds = [small, reference, large].iter().map(|c| c.seeds).min().unwrap_or(0);
+    Ok(Verdict { word: both(d_final.z() <= -Z_REAL, early_ok), measure: MEASURE, numbers, seeds })
+}
+
+/// Claim 2 (Fig. 3): with δt-aware hyper-parameters, at every batch time a smaller δt does
+/// at least as well as a larger one: counts the pairs where it is worse by ≥ 2 SE.
+pub fn claim2(fig3: Option<&Figure>) -> Result<Verdict, ReportError> {
+    const MEASURE: &str = "overall average return";
+    let Some(f) = fig3 else { return Ok(Verdict::not_run(MEASURE)) };
+    let dts = f.dts();
+    let lo = dts.first().copied().unwrap_or(f64::NAN);
+    let (mut pairs, mut bad, mut bad_lo, mut bad_final) = (0, 0, 0, 0);
+    for t in f.batch_times() {
+        for (i, &a) in dts.iter().enumerate() {
+            for &b in &dts[i + 1..] {
+                let (Some(ca), Some(cb)) = (f.cell(None, a, Some(t)), f.cell(None, b, Some(t))) else { continue };
+                pairs += 1;
+                if ca.overall.minus(cb.overall).z() <= -Z_REAL {
+                    bad += 1;
+                    bad_lo += usize::from(a == lo);
+                }
+                bad_final += usize::from(ca.final_return.minus(cb.final_return).z() <= -Z_REAL);
+            }
+        }
+    }
+    let word = if pairs == 0 {
+        Word::NotRun
+    } else if bad == 0 {
+        Word::Supported
+    } else if bad * 4 <= pairs {
+        Word::Partly
+    } else {
+        Word::NotSupported
+    };
+    let numbers = vec![
+        Quantity::count("(δt < δt′, T) pairs", pairs),
+        Quantity::count("pairs where the smaller δt is lower by ≥ 2 SE", bad),
+        Quantity::count(format!("of them with δt = {lo}"), bad_lo),
+        Quantity::count("pairs lower by ≥ 2 SE on final return", bad_final),
+    ];
+    Ok(Verdict { word, measure: MEASURE, numbers, seeds: f.min_seeds() })
+}
+
+/// `ablation − fig3` pooled over batch times `ts` at `dt`, on the overall average return.
+fn pooled_diff(ablation: &Figure, fig3: &Figure, dt: f64, ts: &[f64], final_return: bool) -> Option<Est> {
+    let diffs: Vec<Est> = ts
+        .iter()
+        .filter_map(|&t| {
+            let (a, b) = (ablation.cell(None, dt, Some(t))?, fig3.cell(None, dt, Some(t))?);
+            Some(if final_return { a.final_return.minus(b.final_return) } else { a.overall.minus(b.overall) })
+        })
+        .collect();
+    (!diffs.is_empty()).then(|| Est::pooled(&diffs))
+}
+
+/// Claim 3 (Fig. 6 against Fig. 3): exponentiating γ and λ at every δt hurts the smallest δt
+/// at the two smallest batch times.
+pub fn claim3(fig6: Option<&Figure>, fig3: Option<&Figure>) -> Result<Verdict, ReportError> {
+    const MEASURE: &str = "overall average return, Fig. 6 − Fig. 3 pooled over the two smallest T";
+    let (Some(a), Some(b)) = (fig6, fig3) else { return Ok(Verdict::not_run(MEASURE)) };
+    let ts: Vec<f64> = a.batch_times().into_iter().take(2).collect();
+    let dts: Vec<f64> = a.dts().into_iter().filter(|&d| d < 16.0).collect();
+    let mut numbers = Vec::new();
+    let mut primary = None;
+    for &dt in &dts {
+        if let Some(d) = pooled_diff(a, b, dt, &ts, false) {
+            numbers.push(Quantity::est(format!("δt {dt}, T {ts:?} s: Fig. 6 − Fig. 3"), d));
+            primary = primary.or(Some(d));
+        }
+    }
+    let big: Vec<f64> = a.batch_times().into_iter().rev().take(2).collect();
+    for &dt in &dts {
+        if let Some(d) = pooled_diff(a, b, dt, &big, true) {
+            numbers.push(Quantity::est(format!("final return δt {dt}, T {big:?} s: Fig. 6 − Fig. 3"), d));
+        }
+    }
+    let word = primary.map_or(Word::NotRun, |d| one_sided(d.z()));
+    Ok(Verdict { word, measure: MEASURE, numbers, seeds: a.min_seeds().min(b.min_seeds()) })
+}
+
+/// Claim 4 (Fig. 7 against Fig. 3): keeping γ16, λ16 at every δt hurts the largest δt.
+pub fn claim4(fig7: Option<&Figure>, fig3: Option<&Figure>) -> Result<Verdict, ReportError> {
+    const MEASURE: &str = "overall average return, Fig. 7 − Fig. 3 pooled over every T, at the largest δt";
+    let (Some(a), Some(b)) = (fig7, fig3) else { return Ok(Verdict::not_run(MEASURE)) };
+    let ts = a.batch_times();
+    let dts: Vec<f64> = a.dts().into_iter().filter(|&d| d > 16.0).collect();
+    let mut numbers = Vec::new();
+    let mut primary = None;
+    for &dt in dts.iter().rev() {
+        if let Some(d) = pooled_diff(a, b, dt, &ts, false) {
+            numbers.push(Quantity::est(format!("δt {dt}: Fig. 7 − Fig. 3"), d));
+            primary = primary.or(Some(d));
+        }
+        if let Some(d) = pooled_diff(a, b, dt, &ts, true) {
+            numbers.push(Quantity::est(format!("final return δt {dt}: Fig. 7 − Fig. 3"), d));
+        }
+    }
+    let word = primary.map_or(Word::NotRun, |d| one_sided(d.z()));
+    Ok(Verdict { word, measure: MEASURE, numbers, seeds: a.min_seeds().min(b.min_seeds()) })
+}
+
+/// Claim 5 (Fig. 4, double pendulum): δt-aware is more robust across δt than the default:
+/// its worst δt is better than the default's worst by ≥ 2 SE, and its spread is smaller.
+/// Uses the paper's area under the curve over physics steps when the CSV has it.
+pub fn claim5(fig4: Option<&Figure>) -> Result<Verdict, ReportError> {
+    let Some(f) = fig4 else { return Ok(Verdict::not_run("overall average return (area under the curve)")) };
+    let auc = f.cells.iter().all(|c| c.overall_auc.is_some());
+    let measure = if auc {
+        "overall average return as the area under the curve over physics steps"
+    } else {
+        "overall average return as the per-episode mean (no area-under-curve column)"
+    };
+    let value = |c: &CellRow| if auc { c.overall_auc.unwrap_or(c.overall) } else { c.overall };
+    let mut numbers = Vec::new();
+    let mut worst = Vec::new();
+    let mut spread = Vec::new();
+    for scheme in ["default", "dt-aware"] {
+        let mine: Vec<&CellRow> = f.cells.iter().filter(|c| c.scheme == scheme).collect();
+        let Some(w) = mine.iter().min_by(|a, b| value(a).mean.total_cmp(&value(b).mean)) else {
+            return Ok(Verdict::not_run(measure));
+        };
+        let top = mine.iter().map(|c| value(c).mean).fold(f64::NEG_INFINITY, f64::max);
+        numbers.push(Quantity::est(format!("{scheme}: worst δt ({})", w.dt), value(w)));
+        numbers.push(Quantity {
+            name: format!("{scheme}: spread across δt"),
+            value: Est { mean: top - value(w).mean, se: f64::NAN },
+        });
+        for c in &mine {
+            if auc {
+                numbers.push(Quantity::est(format!("{scheme} δt {}: per-episode mean", c.dt), c.overall));
+            }
+            numbers.push(Quantity::est(format!("{scheme} δt {}: final return", c.dt), c.final_return));
+        }
+        worst.push(value(w));
+        spread.push(top - value(w).mean);
+    }
+    let d = worst[1].minus(worst[0]);
+    numbers.insert(0, Quantity::est("worst δt: δt-aware − default", d));
+    let word = both(d.z() >= Z_REAL, spread[1] < spread[0]);
+    Ok(Verdict { word, measure, numbers, seeds: f.min_seeds() })
+}
+
+/// Fig. 2's caption: tuning b per δt beats the default b at most δt (the best of several
+/// cells is biased upward: that is the point of tuning, and the page says so).
+pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, ReportError> {
+    const MEASURE: &str = "overall average return, best b per δt − b = 2000";
+    let Some(f) = fig2 else { return Ok(Verdict::not_run(MEASURE)) };
+    let mut numbers = Vec::new();
+    let (mut better, mut n) = (0, 0);
+    for dt in f.dts() {
+        let at: Vec<&CellRow> = f.cells.iter().filter(|c| c.dt == dt).collect();
+        let (Some(def), Some(best)) = (
+            at.iter().find(|c| c.batch_size == default_b),
+            at.iter().max_by(|a, b| a.overall.mean.total_cmp(&b.overall.mean)),
+        ) else {
+            continue;
+        };
+        let d = best.overall.minus(def.overall);
+        numbers.push(Quantity::est(format!("δt {dt} (best b {}): tuned − default", best.batch_size), d));
+        n += 1;
+        better += usize::from(d.z() >= Z_REAL);
+    }
+    let word = if n == 0 {
+        Word::NotRun
+    } else if better * 2 >= n {
+        Word::Supported
+    } else if better > 0 {
+        Word::Partly
+    } else {
+        Word::NotSupported
+    };
+    Ok(Verdict { word, measure: MEASURE, numbers, seeds: f.min_seeds() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cell(dt: f64, scheme: &str, t: f64, overall: (f64, f64), fin: (f64, f64)) -> CellRow {
+        CellRow {
+            key: format!("{scheme}-{dt}-{t}"),
+            dt,
+            scheme: scheme.into(),
+            batch_size: 2000,
+            batch_time_s: t,
+            seeds: 5,
+            overall: Est { mean: overall.0, se: overall.1 },
+            overall_auc: None,
+            final_return: Est { mean: fin.0, se: fin.1 },
+        }
+    }
+
+    #[test]
+    fn claim2_counts_pairs_where_the_smaller_dt_is_lower_by_two_se() {
+        // At T = 8: δt 2 is 3 below δt 4 (z = −3/√2·… < −2), δt 4 vs 8 within noise.
+        let f = Figure {
+            cells: vec![
+                cell(2.0, "dt-aware", 8.0, (0.0, 1.0), (0.0, 1.0)),
+                cell(4.0, "dt-aware", 8.0, (3.0, 1.0), (0.0, 1.0)),
+                cell(8.0, "dt-aware", 8.0, (3.5, 1.0), (0.0, 1.0)),
+            ],
+            curves: None,
+        };
+        let v = claim2(Some(&f)).expect("computes");
+        let n: Vec<f64> = v.numbers.iter().map(|q| q.value.mean).collect();
+        // Pairs (2,4), (2,8), (4,8); (2,4): z = −3/√2 = −2.12, (2,8): −2.47, (4,8): −0.35.
+        assert_eq!(n, vec![3.0, 2.0, 2.0, 0.0]);
+        assert_eq!(v.word, Word::NotSupported, "2 of 3 pairs violate: more than a quarter");
+    }
+
+    #[test]
+    fn claim4_pools_over_batch_times_and_reads_the_sign() {
+        let base = |o| cell(64.0, "dt-aware", 8.0, (o, 0.6), (o, 0.6));
+        let fig3 =
+            Figure { cells: vec![base(10.0), cell(64.0, "dt-aware", 16.0, (10.0, 0.8), (10.0, 0.8))], curves: None };
+        let fig7 = Figure {
+            cells: vec![cell(64.0, "x", 8.0, (7.0, 0.8), (9.0, 0.8)), cell(64.0, "x", 16.0, (8.0, 0.6), (9.0, 0.6))],
+            curves: None,
+        };
+        let v = claim4(Some(&fig7), Some(&fig3)).expect("computes");
+        // Diffs −3 ± 1 and −2 ± 1: pooled −2.5 ± √2/2 = −2.5 ± 0.707, z −3.54.
+        let d = v.numbers[0].value;
+        assert!((d.mean + 2.5).abs() < 1e-12 && (d.se - 0.5f64.sqrt()).abs() < 1e-12, "{d:?}");
+        assert_eq!(v.word, Word::Supported);
+        let reversed = claim4(Some(&fig3), Some(&fig7)).expect("computes");
+        assert_eq!(reversed.word, Word::Opposite);
+    }
+
+    #[test]
+    fn claim5_prefers_the_area_under_the_curve_when_written() {
+        let mut cells = vec![
+            cell(4.0, "default", 0.0, (100.0, 10.0), (0.0, 1.0)),
+            cell(64.0, "default", 0.0, (10.0, 10.0), (0.0, 1.0)),
+            cell(4.0, "dt-aware", 0.0, (90.0, 10.0), (0.0, 1.0)),
+            cell(64.0, "dt-aware", 0.0, (80.0, 10.0), (0.0, 1.0)),
+        ];
+        let per_episode = claim5(Some(&Figure { cells: cells.clone(), curves: None })).expect("computes");
+        assert_eq!(per_episode.word, Word::Supported, "worst 80 vs 10: z 4.9; spread 10 < 90");
+        for c in &mut cells {
+            c.overall_auc = Some(Est { mean: 50.0, se: 10.0 });
+        }
+        let auc = claim5(Some(&Figure { cells, curves: None })).expect("computes");
+        assert!(auc.measure.contains("area under the curve"));
+        assert_eq!(auc.word, Word::NotSupported, "equal areas: no difference");
+    }
+}

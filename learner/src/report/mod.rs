@@ -1,0 +1,299 @@
+//! `learner report`: `docs/results.md` and `docs/figures/claims.csv`, computed from the
+//! committed sweep CSVs of both presets, the faithful one (`quick-paper`: the authors'
+//! update rule, terminal time limits, PyBullet's dynamics, one environment) and dtppo's
+//! default (`quick`). Every number on the page comes from here; a test regenerates the page
+//! and fails when the committed one differs.
+
+pub mod claims;
+pub mod table;
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use claims::{Figure, Verdict, Word};
+pub use table::ReportError;
+
+/// The two presets the page sets side by side: (preset, column title).
+pub const PRESETS: [(&str, &str); 2] = [("quick-paper", "faithful"), ("quick", "dtppo default")];
+
+/// The b at δt0 of Fig. 2's "default" line.
+const FIG2_DEFAULT_B: usize = 2000;
+
+/// One claim: its number, the paper's words, the figure(s) and why the two experiments may
+/// disagree on it.
+struct Claim {
+    id: &'static str,
+    paper: &'static str,
+    figs: &'static [&'static str],
+    why: &'static str,
+}
+
+const CLAIMS: [Claim; 6] = [
+    Claim {
+        id: "1",
+        paper: "default hyper-parameters: a small δt loses asymptotic performance, a large δt learns more slowly",
+        figs: &["fig1"],
+        why: "the paper's update rule discards the surplus of the last episode of every batch and starts each \
+              batch on a fresh episode; at small δt with a fixed b an episode is a large share of the batch, so \
+              small δt loses the most data and updates the least; terminal time limits add a bias that grows \
+              as an episode gets shorter than the discount horizon, which is the large-δt end",
+    },
+    Claim {
+        id: "2",
+        paper: "δt-aware hyper-parameters (Eq. 1): at every batch time, a smaller δt does at least as well as a larger one",
+        figs: &["fig3"],
+        why: "PyBullet's heavier, damped arm moves more slowly, so a given δt covers less motion: the time \
+              scales the ordering depends on differ between the engines; the discarded surplus costs small δt \
+              most at small batch times",
+    },
+    Claim {
+        id: "3",
+        paper: "exponentiating γ and λ at every δt (appendix A.4) hurts small δt at small batch times",
+        figs: &["fig6", "fig3"],
+        why: "a lower γ at small δt shortens the effective horizon in seconds; whether that hurts depends on \
+              how fast the task's reward responds to an action, which the dynamics set",
+    },
+    Claim {
+        id: "4",
+        paper: "keeping γ16, λ16 at every δt hurts large δt",
+        figs: &["fig7", "fig3"],
+        why: "with terminal time limits a large δt's short episodes end well inside the horizon of the fixed γ, \
+              so the value targets differ from the bootstrapped ones; the effect of γ at large δt depends on \
+              that handling",
+    },
+    Claim {
+        id: "5",
+        paper: "double pendulum: δt-aware hyper-parameters are more robust across δt than the default",
+        figs: &["fig4"],
+        why: "the pendulum's episodes have variable length, so the paper's area under the curve over physics \
+              steps and the per-episode mean weigh the learning curve differently; the fresh episode per batch \
+              and the discarded surplus change how many updates a budget buys",
+    },
+    Claim {
+        id: "Fig. 2",
+        paper: "tuning b per δt improves on the default b at most δt",
+        figs: &["fig2"],
+        why: "the best b depends on how much data an update gets, which the discarded surplus changes",
+    },
+];
+
+fn verdict(c: &Claim, figs: &dyn Fn(&str) -> Option<Figure>) -> Result<Verdict, ReportError> {
+    match c.id {
+        "1" => claims::claim1(figs("fig1").as_ref()),
+        "2" => claims::claim2(figs("fig3").as_ref()),
+        "3" => claims::claim3(figs("fig6").as_ref(), figs("fig3").as_ref()),
+        "4" => claims::claim4(figs("fig7").as_ref(), figs("fig3").as_ref()),
+        "5" => claims::claim5(figs("fig4").as_ref()),
+        _ => claims::claim_fig2(figs("fig2").as_ref(), FIG2_DEFAULT_B),
+    }
+}
+
+/// The page and `claims.csv`, from the CSVs in `figures` (paths on the page are relative to
+/// the page's folder, `figures/…`).
+pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
+    let mut all: Vec<[Verdict; 2]> = Vec::new();
+    for c in &CLAIMS {
+        let mut pair = Vec::new();
+        for (preset, _) in PRESETS {
+            let load = |fig: &str| Figure::load(figures, fig, preset).ok().flatten();
+            // Load errors surface here with the file, line and column.
+            for f in c.figs {
+                Figure::load(figures, f, preset)?;
+            }
+            pair.push(verdict(c, &load)?);
+        }
+        let [a, b]: [Verdict; 2] = pair.try_into().map_err(|_| ReportError::Stale { path: figures.to_owned() })?;
+        all.push([a, b]);
+    }
+
+    let mut csv = String::from("claim,preset,quantity,value,se,z\n");
+    for (c, pair) in CLAIMS.iter().zip(&all) {
+        for ((preset, _), v) in PRESETS.iter().zip(pair) {
+            for q in &v.numbers {
+                let z = if q.value.se.is_nan() { f64::NAN } else { q.value.z() };
+                let _ = writeln!(csv, "{},{preset},\"{}\",{},{},{}", c.id, q.name, q.value.mean, q.value.se, z);
+            }
+        }
+    }
+
+    let mut p = String::new();
+    p += "# Results: the paper's claims, faithful and default\n\n";
+    p += "<!-- Generated by `learner report` (`make results`) from docs/figures/*-summary.csv and \
+          *-curves.csv; a test fails when this page differs from what they give. Do not edit by hand. -->\n\n";
+    p += "Each claim of the paper's simulation study gets two verdicts, from two experiments run the same \
+          way here (real learner and actor processes, rapier physics, iceoryx2, burn):\n\n";
+    p += "- **faithful** (`PRESET=quick-paper`): the authors' experiment. One environment; an update at the \
+          first episode end after b_δt transitions, on the first b_δt, the surplus discarded; time-limit \
+          ends terminal; PyBullet's dynamics (`--protocol paper --truncation paper --dynamics pybullet`).\n";
+    p += "- **dtppo default** (`PRESET=quick`): what a user gets. Two actors; exactly b_δt transitions per \
+          update, episodes running on across batches; time-limit ends bootstrap; the geometry of \
+          `environments.md` (`--protocol exact-batch --truncation bootstrap --dynamics geometry`).\n\n";
+    p += "A difference is called real at |z| ≥ 2, z being the difference over its combined standard error \
+          over seeds. The **overall average return** is the paper's measure: the mean return over the whole \
+          run. The **final return** is the mean over the last 10 % of the budget. For the double pendulum, \
+          whose episodes vary in length, the overall average return is computed both as the paper's area \
+          under the learning curve over physics steps and as the per-episode mean; the verdict says which \
+          it uses. The numbers are in `docs/figures/claims.csv`.\n\n";
+
+    p += "## Verdicts\n\n| claim | the paper | faithful | dtppo default | measure |\n|---|---|---|---|---|\n";
+    for (c, [f, d]) in CLAIMS.iter().zip(&all) {
+        let word = |v: &Verdict| {
+            if v.word == Word::NotRun {
+                "not run yet".to_owned()
+            } else {
+                format!("**{}** ({} seeds)", v.word.text(), v.seeds)
+            }
+        };
+        let measure = if f.word != Word::NotRun { f.measure } else { d.measure };
+        let _ = writeln!(p, "| {} | {} | {} | {} | {} |", c.id, c.paper, word(f), word(d), measure);
+    }
+
+    p += "\n## Where the two experiments disagree\n\n";
+    let (mut compared, mut any) = (0, false);
+    for (c, [f, d]) in CLAIMS.iter().zip(&all) {
+        if f.word == Word::NotRun || d.word == Word::NotRun {
+            continue;
+        }
+        compared += 1;
+        if f.word != d.word {
+            any = true;
+            let _ = writeln!(
+                p,
+                "- **Claim {}**: faithful *{}*, default *{}*. Most likely reason: {}.",
+                c.id,
+                f.word.text(),
+                d.word.text(),
+                c.why
+            );
+        }
+    }
+    let missing: Vec<&str> = CLAIMS
+        .iter()
+        .zip(&all)
+        .filter(|(_, [f, d])| f.word == Word::NotRun || d.word == Word::NotRun)
+        .map(|(c, _)| c.id)
+        .collect();
+    if compared > 0 && !any {
+        p += "- Where both were run, the verdicts agree.\n";
+    }
+    if !missing.is_empty() {
+        let _ = writeln!(p, "- Not comparable yet (a preset not run): claims {}.", missing.join(", "));
+    }
+    p += "\nWhere a faithful verdict still differs from the paper's claim, the engine is not the \
+          explanation any more: the remaining differences are the quick scale (seeds, budget, the batch-time \
+          grid) and rapier's integrator against Bullet's (docs/physics.md).\n";
+
+    p += "\n## Numbers\n";
+    for (c, [f, d]) in CLAIMS.iter().zip(&all) {
+        let _ = writeln!(p, "\n### Claim {}\n\n| quantity | faithful | dtppo default |\n|---|---|---|", c.id);
+        let mut names: Vec<&str> = f.numbers.iter().map(|q| q.name.as_str()).collect();
+        for q in &d.numbers {
+            if !names.contains(&q.name.as_str()) {
+                names.push(&q.name);
+            }
+        }
+        if names.is_empty() {
+            p += "| (no runs yet) | | |\n";
+        }
+        for n in names {
+            let cell = |v: &Verdict| v.numbers.iter().find(|q| q.name == n).map_or("—".to_owned(), |q| q.show());
+            let _ = writeln!(p, "| {n} | {} | {} |", cell(f), cell(d));
+        }
+    }
+
+    p += "\n## Figures\n";
+    let mut seen = Vec::new();
+    for c in &CLAIMS {
+        for fig in c.figs {
+            if seen.contains(fig) {
+                continue;
+            }
+            seen.push(*fig);
+            let _ = writeln!(p, "\n### {fig}\n");
+            for (preset, title) in PRESETS {
+                let png = format!("{fig}-{preset}.png");
+                if figures.join(&png).exists() {
+                    let _ = writeln!(p, "{title} (`{preset}`):\n\n![{fig} {preset}](figures/{png})\n");
+                } else {
+                    let _ = writeln!(p, "{title} (`{preset}`): not run yet.\n");
+                }
+            }
+        }
+    }
+    Ok((p, csv))
+}
+
+/// The figures the page uses.
+pub const FIGURES: [&str; 6] = ["fig1", "fig2", "fig3", "fig4", "fig6", "fig7"];
+
+/// Copies every finished sweep of [`FIGURES`] × [`PRESETS`] found under `sweeps`
+/// (`<sweeps>/<fig>-<preset>/`: summary, runs and curves CSVs, figure PNG and SVG) into
+/// `figures` as `<fig>-<preset>-summary.csv`, … Returns the sweeps copied.
+pub fn collect(sweeps: &Path, figures: &Path) -> Result<Vec<String>, ReportError> {
+    let mut copied = Vec::new();
+    for fig in FIGURES {
+        for (preset, _) in PRESETS {
+            let dir = sweeps.join(format!("{fig}-{preset}"));
+            if !dir.join("summary.csv").exists() {
+                continue;
+            }
+            for (from, to) in [
+                ("summary.csv", format!("{fig}-{preset}-summary.csv")),
+                ("runs.csv", format!("{fig}-{preset}-runs.csv")),
+                ("curves.csv", format!("{fig}-{preset}-curves.csv")),
+                ("figure.png", format!("{fig}-{preset}.png")),
+                ("figure.svg", format!("{fig}-{preset}.svg")),
+            ] {
+                let src = dir.join(from);
+                let bytes =
+                    std::fs::read(&src).map_err(|source| ReportError::Io { what: "read", path: src, source })?;
+                let dst = figures.join(to);
+                crate::checkpoint::write_bytes_atomic(&dst, &bytes).map_err(|source| ReportError::Io {
+                    what: "write",
+                    path: dst,
+                    source,
+                })?;
+            }
+            copied.push(format!("{fig}-{preset}"));
+        }
+    }
+    Ok(copied)
+}
+
+/// Writes (or with `check`, compares) `out` and `<figures>/claims.csv`.
+pub fn run(figures: &Path, out: &Path, check: bool) -> Result<(), ReportError> {
+    let (page, csv) = render(figures)?;
+    let claims = figures.join("claims.csv");
+    if check {
+        for (path, want) in [(out, &page), (claims.as_path(), &csv)] {
+            let have = std::fs::read_to_string(path).unwrap_or_default();
+            if &have != want {
+                return Err(ReportError::Stale { path: path.to_owned() });
+            }
+        }
+        return Ok(());
+    }
+    for (path, text) in [(out, &page), (claims.as_path(), &csv)] {
+        crate::checkpoint::write_bytes_atomic(path, text.as_bytes()).map_err(|source| ReportError::Io {
+            what: "write",
+            path: path.to_owned(),
+            source,
+        })?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The committed page is what the committed CSVs give: a hand-edited number, or a CSV
+    /// changed without regenerating the page, fails here.
+    #[test]
+    fn committed_results_page_is_what_the_committed_csvs_give() {
+        let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
+        if let Err(e) = run(&docs.join("figures"), &docs.join("results.md"), true) {
+            panic!("{e}");
+        }
+    }
+}
