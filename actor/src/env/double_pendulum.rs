@@ -1301,4 +1301,32 @@ mod tests {
         assert!(reached > SLIDER_LIMIT && reached < SLIDER_LIMIT + 0.04, "max x {reached}");
         assert!((env.coords()[0] - SLIDER_LIMIT).abs() < 0.01, "held at the limit: x {}", env.coords()[0]);
     }
+
+    #[test]
+    fn pybullet_damping_slows_a_coasting_cart_as_bullet_does() {
+        // Poles hanging down, everything moving at 1 m/s, no force: every link feels
+        // −m·v·k(1 + |v|), so the horizontal momentum follows v' = −k·v·(1 + v) while the
+        // poles barely swing: v(t) = 1 / ((1 + 1/v0)·e^(kt) − 1) = 0.9245 m/s after 1 s
+        // (0.9608 with the linear term only, 1 without damping).
+        let mut env = DoublePendulum::with_dynamics(DT, Dynamics::Pybullet);
+        env.reset_to(-0.5, std::f32::consts::PI, 0.0);
+        env.scene.set_velocities(&[1.0, 0.0, 0.0]);
+        env.set_action(&[0.0]);
+        let model = Lagrangian::new(Dynamics::Pybullet);
+        let total = model.cart_mass + 2.0 * model.pole_mass;
+        let momentum = |env: &DoublePendulum| {
+            let ([_, th, ga], [xd, thd, gad]) = (env.coords(), env.velocities());
+            let (h, l) = (0.5 * f64::from(POLE_LENGTH), f64::from(POLE_LENGTH));
+            let (th, phi) = (f64::from(th), f64::from(th + ga));
+            total * f64::from(xd)
+                + model.pole_mass * ((h + l) * th.cos() * f64::from(thd) + h * phi.cos() * f64::from(thd + gad))
+        };
+        for _ in 0..(1.0 / DT).round() as usize {
+            env.step();
+        }
+        let want = 1.0 / (2.0 * (0.04f64).exp() - 1.0);
+        let got = momentum(&env) / total;
+        println!("coasting cart after 1 s: momentum / total mass {got} m/s, want {want}");
+        assert!((got - want).abs() < 0.002, "{got} m/s vs {want}");
+    }
 }
