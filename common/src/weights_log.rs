@@ -9,7 +9,7 @@
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufReader, Read, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::config::fnv1a;
 
@@ -18,12 +18,17 @@ const MAGIC: u32 = 0x5754_4c31;
 /// Appends weight versions to a log file.
 pub struct WeightsLogWriter {
     file: File,
+    path: PathBuf,
+    /// Bytes the file must hold: its length at open plus every record appended since.
+    expected_len: u64,
 }
 
 impl WeightsLogWriter {
     /// Opens `path` for appending (created when missing).
     pub fn open(path: &Path) -> io::Result<Self> {
-        Ok(WeightsLogWriter { file: OpenOptions::new().create(true).append(true).open(path)? })
+        let file = OpenOptions::new().create(true).append(true).open(path)?;
+        let expected_len = file.metadata()?.len();
+        Ok(WeightsLogWriter { file, path: path.to_owned(), expected_len })
     }
 
     /// Appends one version.
@@ -38,12 +43,29 @@ impl WeightsLogWriter {
         rec.extend_from_slice(&MAGIC.to_le_bytes());
         rec.extend_from_slice(&body);
         rec.extend_from_slice(&fnv1a(&body).to_le_bytes());
-        self.file.write_all(&rec)
+        self.file.write_all(&rec)?;
+        self.expected_len += rec.len() as u64;
+        Ok(())
     }
 
-    /// Flushes to disk (called at checkpoints).
+    /// Forces every appended record to disk and checks that the file still holds them all
+    /// (its length is what this writer appended). The learner calls it before each
+    /// checkpoint, so a checkpoint never refers to weights that a crash or another process
+    /// could have taken from the log; a resume replays exactly these records.
     pub fn sync(&mut self) -> io::Result<()> {
-        self.file.sync_data()
+        self.file.sync_data()?;
+        let len = self.file.metadata()?.len();
+        if len != self.expected_len {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                format!(
+                    "{} holds {len} bytes, but {} were written to it: the log was changed behind the learner's back",
+                    self.path.display(),
+                    self.expected_len
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -133,6 +155,32 @@ mod tests {
         assert_eq!(read_all(&p).expect("read").len(), 2);
         assert_eq!(truncate_after(&p, 1).expect("truncate"), 1);
         assert_eq!(read_all(&p).expect("read").len(), 1);
+        let _ = std::fs::remove_file(&p);
+    }
+
+    #[test]
+    fn sync_refuses_a_log_that_lost_or_gained_bytes_behind_the_writer() {
+        let p = tmp("sync");
+        let _ = std::fs::remove_file(&p);
+        let mut w = WeightsLogWriter::open(&p).expect("open");
+        w.append(1, &[1.0, 2.0]).expect("append");
+        w.sync().expect("an intact log syncs");
+        // Reopening continues from the file's length.
+        drop(w);
+        let mut w = WeightsLogWriter::open(&p).expect("reopen");
+        w.append(2, &[3.0, 4.0]).expect("append");
+        w.sync().expect("an intact log syncs after reopening");
+        assert_eq!(read_all(&p).expect("read").len(), 2);
+        // Cut behind the writer's back: the next sync says so, naming the file and lengths.
+        let len = std::fs::metadata(&p).expect("meta").len();
+        OpenOptions::new().write(true).open(&p).expect("open").set_len(len - 3).expect("cut");
+        let err = w.sync().expect_err("a shortened log");
+        let msg = err.to_string();
+        assert!(msg.contains(&p.display().to_string()) && msg.contains(&format!("{}", len - 3)), "{msg}");
+        // Bytes appended by someone else are refused too.
+        let mut w = WeightsLogWriter::open(&p).expect("reopen");
+        OpenOptions::new().append(true).open(&p).expect("open").write_all(b"junk").expect("write");
+        assert!(w.sync().is_err(), "a log with foreign bytes");
         let _ = std::fs::remove_file(&p);
     }
 }

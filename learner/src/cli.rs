@@ -309,6 +309,16 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
                 .with_context(|| format!("--resume {}: folder has no name", dir.display()))?
                 .to_owned();
             let runs_dir = dir.parent().map(Path::to_path_buf).unwrap_or_default();
+            // Resuming clears the run's shared memory below: refuse while any process of
+            // the run is alive (it would pull the memory out from under them).
+            let alive = crate::resume::live_processes(&run_id).map_err(anyhow::Error::msg)?;
+            anyhow::ensure!(
+                alive.is_empty(),
+                "--resume {}: the run is still running ({}); stop it first (Ctrl-C, or kill the pids named), \
+                 then resume",
+                dir.display(),
+                alive.join(", ")
+            );
             let (state, damaged) = crate::resume::latest(dir)?;
             for d in damaged {
                 eprintln!("warning: {d}; using an older checkpoint");

@@ -4,6 +4,7 @@ pub mod checkpoint;
 pub mod cli;
 mod fused;
 pub mod gae;
+pub mod intake;
 pub mod metrics;
 pub mod plot;
 pub mod ppo;

@@ -1,5 +1,7 @@
-//! The run folder: resolved config, metadata, `metrics.csv` (CleanRL's names) and the
-//! per-share audit trail `batches.csv`.
+//! The run folder: resolved config, metadata, `metrics.csv` (CleanRL's names, and one
+//! `rejected/<reason>` counter per refusal reason) and `batches.csv`, what each update
+//! trained on: per share its version, indices, actor process and the digest of its rows
+//! (compared by the tests with the actors' own `sent/` records).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -9,6 +11,7 @@ use std::sync::Mutex;
 use common::config::Resolved;
 
 use crate::checkpoint::write_bytes_atomic;
+use crate::intake::{RejectReason, Rejections};
 use crate::train::TrainError;
 
 /// One row of `metrics.csv`, written after every update.
@@ -27,7 +30,7 @@ pub struct MetricsRow {
     /// Mean length in physics steps of those episodes.
     pub episodic_length: f64,
     /// Episodes that ended in this batch.
-    pub episodes: u32,
+    pub episodes: u64,
     /// Clipped surrogate loss.
     pub policy_loss: f32,
     /// Value MSE.
@@ -54,8 +57,8 @@ pub struct MetricsRow {
     pub publish_s: f64,
     /// The update was skipped (non-finite loss).
     pub skipped: bool,
-    /// Rollout samples rejected so far.
-    pub rejected: u64,
+    /// Rollout samples rejected so far, per reason (`rejected_samples` is their sum).
+    pub rejections: Rejections,
     /// Actor restarts so far.
     pub actor_restarts: u64,
     /// Episodes reset by actors because of NaN/inf observations or rewards (sum of the
@@ -63,8 +66,22 @@ pub struct MetricsRow {
     pub nonfinite_resets: u64,
 }
 
-/// Header line of `metrics.csv`.
-pub const METRICS_HEADER: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples,actor_restarts,nonfinite_resets,time/assemble_s,time/epochs_s,time/publish_s";
+/// Header line of `metrics.csv`: the columns below, then `rejected/<reason>` for every
+/// [`RejectReason`] (see [`metrics_header`]).
+const METRICS_COLUMNS: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples,actor_restarts,nonfinite_resets,time/assemble_s,time/epochs_s,time/publish_s";
+
+/// The header line of `metrics.csv`.
+pub fn metrics_header() -> String {
+    let mut h = METRICS_COLUMNS.to_owned();
+    for r in RejectReason::ALL {
+        h.push_str(",rejected/");
+        h.push_str(r.name());
+    }
+    h
+}
+
+/// Header line of `batches.csv`.
+pub const AUDIT_HEADER: &str = "update,actor,policy_version,first_index,last_index,len,incarnation,digest";
 
 /// One actor's share in one update, as recorded in `batches.csv`.
 #[derive(Debug, Clone)]
@@ -81,6 +98,32 @@ pub struct AuditRow {
     pub last_index: u64,
     /// Transitions in the share.
     pub len: usize,
+    /// The actor process that sent it (`RolloutHeader::incarnation`).
+    pub incarnation: u64,
+    /// [`common::audit::ShareDigest`] of the share's rows as they entered the update.
+    pub digest: u64,
+}
+
+/// Header line of `rejections.csv`.
+pub const REJECTIONS_HEADER: &str = "update,actor,incarnation,policy_version,first_index,len,reason";
+
+/// One refused rollout sample, as its header described it, in `rejections.csv`.
+#[derive(Debug, Clone)]
+pub struct RejectionRow {
+    /// The update being collected.
+    pub update: u64,
+    /// The header's actor id.
+    pub actor: u32,
+    /// The header's incarnation.
+    pub incarnation: u64,
+    /// The header's policy version.
+    pub policy_version: u64,
+    /// The payload's first transition index (0 when empty).
+    pub first_index: u64,
+    /// The payload's length.
+    pub len: usize,
+    /// Why it was refused.
+    pub reason: RejectReason,
 }
 
 /// Writers of a run folder.
@@ -88,6 +131,7 @@ pub struct RunFiles {
     dir: PathBuf,
     metrics: Mutex<BufWriter<File>>,
     audit: Mutex<BufWriter<File>>,
+    rejections: Mutex<BufWriter<File>>,
 }
 
 fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> TrainError {
@@ -120,6 +164,20 @@ impl RunFiles {
     pub fn create(runs_dir: &Path, run_id: &str, r: &Resolved) -> Result<RunFiles, TrainError> {
         let dir = runs_dir.join(run_id);
         std::fs::create_dir_all(&dir).map_err(io("create run folder", &dir))?;
+        // A fresh run in a folder of an earlier one (the same run id again) replaces it: its
+        // CSVs are rewritten below, and what would mix the two runs goes first — the
+        // actors' sent logs, the weights log (a resume replays it) and the checkpoints.
+        for stale in [common::audit::sent_dir(&dir), crate::resume::dir(&dir)] {
+            match std::fs::remove_dir_all(&stale) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io("remove", &stale)(e)),
+                _ => {}
+            }
+        }
+        let wlog = dir.join("weights.log");
+        match std::fs::remove_file(&wlog) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io("remove", &wlog)(e)),
+            _ => {}
+        }
         let cfg_path = dir.join("config.toml");
         write_bytes_atomic(&cfg_path, r.config.to_toml().as_bytes()).map_err(io("write", &cfg_path))?;
         let meta = serde_json::json!({
@@ -142,8 +200,9 @@ impl RunFiles {
             Ok(Mutex::new(w))
         };
         Ok(RunFiles {
-            metrics: open("metrics.csv", METRICS_HEADER)?,
-            audit: open("batches.csv", "update,actor,policy_version,first_index,last_index,len")?,
+            metrics: open("metrics.csv", &metrics_header())?,
+            audit: open("batches.csv", AUDIT_HEADER)?,
+            rejections: open("rejections.csv", REJECTIONS_HEADER)?,
             dir,
         })
     }
@@ -163,7 +222,19 @@ impl RunFiles {
         let mut f =
             std::fs::OpenOptions::new().create(true).append(true).open(&resumes).map_err(io("open", &resumes))?;
         writeln!(f, "{line}").map_err(io("write", &resumes))?;
-        Ok(RunFiles { metrics: append("metrics.csv")?, audit: append("batches.csv")?, dir })
+        Ok(RunFiles {
+            metrics: append("metrics.csv")?,
+            audit: append("batches.csv")?,
+            rejections: {
+                // Run folders from before per-sample refusal records have none yet.
+                let p = dir.join("rejections.csv");
+                if !p.exists() {
+                    write_bytes_atomic(&p, format!("{REJECTIONS_HEADER}\n").as_bytes()).map_err(io("write", &p))?;
+                }
+                append("rejections.csv")?
+            },
+            dir,
+        })
     }
 
     /// The run folder.
@@ -175,9 +246,10 @@ impl RunFiles {
     pub fn metrics(&self, m: &MetricsRow) -> Result<(), TrainError> {
         let p = self.dir.join("metrics.csv");
         let mut w = self.metrics.lock().unwrap_or_else(|e| e.into_inner());
+        let per_reason: String = RejectReason::ALL.iter().map(|&r| format!(",{}", m.rejections.get(r))).collect();
         writeln!(
             w,
-            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{},{},{},{:.5},{:.5},{:.6}",
+            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{},{},{},{:.5},{:.5},{:.6}{}",
             m.update,
             m.global_step,
             m.physics_steps,
@@ -195,12 +267,32 @@ impl RunFiles {
             m.collect_s,
             m.update_s,
             u8::from(m.skipped),
-            m.rejected,
+            m.rejections.total(),
             m.actor_restarts,
             m.nonfinite_resets,
             m.assemble_s,
             m.epochs_s,
-            m.publish_s
+            m.publish_s,
+            per_reason
+        )
+        .and_then(|()| w.flush())
+        .map_err(io("write", &p))
+    }
+
+    /// Appends a refused sample.
+    pub fn rejection(&self, x: &RejectionRow) -> Result<(), TrainError> {
+        let p = self.dir.join("rejections.csv");
+        let mut w = self.rejections.lock().unwrap_or_else(|e| e.into_inner());
+        writeln!(
+            w,
+            "{},{},{:016x},{},{},{},{}",
+            x.update,
+            x.actor,
+            x.incarnation,
+            x.policy_version,
+            x.first_index,
+            x.len,
+            x.reason.name()
         )
         .and_then(|()| w.flush())
         .map_err(io("write", &p))
@@ -210,8 +302,12 @@ impl RunFiles {
     pub fn audit(&self, a: &AuditRow) -> Result<(), TrainError> {
         let p = self.dir.join("batches.csv");
         let mut w = self.audit.lock().unwrap_or_else(|e| e.into_inner());
-        writeln!(w, "{},{},{},{},{},{}", a.update, a.actor, a.policy_version, a.first_index, a.last_index, a.len)
-            .and_then(|()| w.flush())
-            .map_err(io("write", &p))
+        writeln!(
+            w,
+            "{},{},{},{},{},{},{:016x},{:016x}",
+            a.update, a.actor, a.policy_version, a.first_index, a.last_index, a.len, a.incarnation, a.digest
+        )
+        .and_then(|()| w.flush())
+        .map_err(io("write", &p))
     }
 }

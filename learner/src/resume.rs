@@ -11,8 +11,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::write_bytes_atomic;
+use crate::intake::Rejections;
 use crate::ppo::PpoState;
-use crate::train::Rejections;
 
 /// Everything the learner needs to continue a run exactly.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -218,6 +218,29 @@ pub fn policy_tensors(shape: common::policy::PolicyShape, flat: &[f32]) -> Vec<(
     ]
 }
 
+/// The processes of run `run_id` that are still alive: every iceoryx2 node in the run's
+/// domain whose owner process lives, as "name (pid N)". `learner run --resume` refuses to
+/// clear a run's shared memory while this is not empty: the learner and actors of a run
+/// each hold a node for as long as they run, so a node alive means the run is.
+pub fn live_processes(run_id: &str) -> Result<Vec<String>, String> {
+    use iceoryx2::node::NodeView;
+    use iceoryx2::prelude::{CallbackProgression, Node, NodeState};
+    let config = common::wire::iceoryx_config(run_id).map_err(|e| e.to_string())?;
+    let mut alive = Vec::new();
+    Node::<common::wire::Ipc>::list(&config, |state| {
+        if let NodeState::Alive(view) = state {
+            alive.push(match view.details() {
+                Some(d) => format!("{} (pid {})", d.name().as_str(), d.process_id().value()),
+                None => format!("node {} (process unknown)", view.id().value()),
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| format!("cannot list the processes of run {run_id}: {e:?}"))?;
+    alive.sort();
+    Ok(alive)
+}
+
 /// Keeps the header and the rows whose first field (the update number) is ≤ `update`:
 /// a resume continues the file from its checkpoint, dropping rows the interrupted run
 /// wrote after it (they will be written again, identically in synchronous mode).
@@ -252,6 +275,19 @@ mod tests {
         let data = &bytes[8 + n..];
         assert_eq!(data.len(), 32);
         assert_eq!(f32::from_le_bytes(data[28..32].try_into().expect("4")), 2.5);
+    }
+
+    #[test]
+    fn a_run_with_a_live_node_is_reported_alive_and_a_dropped_one_is_not() {
+        let run_id = format!("t-live-{}-{:?}", std::process::id(), std::thread::current().id())
+            .replace(|c: char| !c.is_ascii_alphanumeric() && c != '-', "");
+        assert_eq!(live_processes(&run_id).expect("list"), Vec::<String>::new());
+        let node = common::wire::node(&run_id, "dtppo-learner").expect("node");
+        let alive = live_processes(&run_id).expect("list");
+        assert_eq!(alive, vec![format!("dtppo-learner (pid {})", std::process::id())]);
+        drop(node);
+        assert_eq!(live_processes(&run_id).expect("list"), Vec::<String>::new());
+        common::wire::remove_run_leftovers(&run_id);
     }
 
     #[test]

@@ -68,24 +68,242 @@ pub fn learner_run_with(learner: &str, actor: &str, s: &Scratch, extra: &[&str])
 }
 
 /// Runs a command to completion with a generous safety limit (not a timing assertion:
-/// it only keeps a hung child from hanging the suite).
+/// it only keeps a hung child from hanging the suite). Its stdout and stderr are read
+/// while it runs, so a chatty child never blocks on a full pipe.
 pub fn run_bounded(mut c: Command, limit: Duration) -> Output {
-    let child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("binary should start");
+    use std::io::Read;
+    let mut child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("binary should start");
+    let drain = |p: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            if let Some(mut p) = p {
+                let _ = p.read_to_end(&mut buf);
+            }
+            buf
+        })
+    };
+    let out = drain(child.stdout.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
+    let err = drain(child.stderr.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
     let mut g = Guard(child);
     let start = Instant::now();
-    loop {
+    let status = loop {
         match g.0.try_wait().expect("child should be waitable") {
-            Some(_) => break,
+            Some(st) => break st,
             None if start.elapsed() > limit => {
                 let _ = g.0.kill();
-                break;
+                break g.0.wait().expect("child should be waitable");
             }
             None => std::thread::sleep(Duration::from_millis(20)),
         }
+    };
+    let stdout = out.join().unwrap_or_default();
+    let stderr = err.join().unwrap_or_default();
+    Output { status, stdout, stderr }
+}
+
+/// Opens `path` (in a scratch folder) as a child's stdout/stderr: a file never fills up
+/// and blocks the child the way an unread pipe does, and a failing test can show it.
+pub fn log_file(path: &Path) -> Stdio {
+    Stdio::from(std::fs::File::create(path).unwrap_or_else(|e| panic!("{} should be creatable: {e}", path.display())))
+}
+
+/// The last `n` lines of a log file, for assertion messages.
+pub fn tail(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// What [`audit_run`] found when it compared what the actors recorded sending with what
+/// the learner trained on.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Audit {
+    /// Updates in `metrics.csv`.
+    pub updates: usize,
+    /// Actor incarnations (processes) that recorded sending.
+    pub incarnations: usize,
+    /// Incarnations whose log ends with the learner's stop.
+    pub stopped: usize,
+    /// Shares the learner trained on that match an actor's record exactly.
+    pub matched_shares: usize,
+    /// Transitions of those shares, by the actors' count.
+    pub transitions: u64,
+    /// Physics steps of those shares, by the actors' count (sent and discarded).
+    pub physics_steps: u64,
+    /// Transitions no update in the final run used, either at the end of an incarnation
+    /// that did not stop normally (killed, or its learner killed) or collected for an update
+    /// the run never did (in flight when it was interrupted).
+    pub unused_tail: u64,
+    /// Transitions an actor sent that no update used although later ones were (or the
+    /// actor stopped normally), and that the learner did not record refusing.
+    pub lost: u64,
+    /// Shares an actor sent that the learner recorded refusing (`rejections.csv`), by
+    /// reason: e.g. a restarted actor's first share for a version its predecessor served.
+    pub refused: std::collections::BTreeMap<String, u64>,
+    /// Transitions of shares the learner trained on more than once.
+    pub duplicated: u64,
+    /// Shares the learner trained on whose digest or indices differ from the actor's record
+    /// (a transition lost, duplicated, reordered or altered inside), or with no record at all.
+    pub mismatched: u64,
+    /// Shares collected with another policy version than their update's.
+    pub stale: u64,
+    /// Every problem, in words.
+    pub problems: Vec<String>,
+}
+
+impl Audit {
+    /// No problem found.
+    pub fn clean(&self) -> bool {
+        self.problems.is_empty()
     }
-    let child = std::mem::replace(&mut g.0, Command::new("true").spawn().expect("true should run"));
-    std::mem::forget(g);
-    child.wait_with_output().expect("output should be readable")
+}
+
+/// Compares the actors' own records (`sent/*.jsonl`, written by each actor process before
+/// it sends a share) with what the learner trained on (`batches.csv`: each share's digest
+/// computed from the batch rows) and with the learner's counters (`metrics.csv`), for the run
+/// folder `run_dir` with `actors` actors and `b` transitions per update.
+pub fn audit_run(run_dir: &Path, actors: usize, b: u64) -> Audit {
+    let mut a = Audit::default();
+    let sent = match common::audit::read_sent(run_dir) {
+        Ok(s) => s,
+        Err(e) => {
+            a.problems.push(format!("actor records: {e}"));
+            return a;
+        }
+    };
+    a.incarnations = sent.len();
+    a.stopped = sent.iter().filter(|h| h.stopped).count();
+    let batches = Csv::read(&run_dir.join("batches.csv"));
+    let refusals = Csv::read(&run_dir.join("rejections.csv"));
+    let metrics = Csv::read(&run_dir.join("metrics.csv"));
+    a.updates = metrics.rows.len();
+    let field = |csv: &Csv, row: usize, name: &str| -> String {
+        let i = csv.header.iter().position(|h| h == name).unwrap_or_else(|| panic!("column {name}"));
+        csv.rows[row].get(i).cloned().unwrap_or_default()
+    };
+    let num = |csv: &Csv, row: usize, name: &str| field(csv, row, name).parse::<u64>().ok();
+    let hex = |csv: &Csv, row: usize, name: &str| u64::from_str_radix(&field(csv, row, name), 16).ok();
+    // used[i][j]: the update that trained on share j of incarnation i.
+    let mut used: Vec<Vec<Option<u64>>> = sent.iter().map(|h| vec![None; h.shares.len()]).collect();
+    let mut per_update = vec![(0usize, 0u64); a.updates + 1];
+    for row in 0..batches.rows.len() {
+        let (Some(u), Some(actor), Some(v), Some(first), Some(last), Some(len), Some(inc), Some(digest)) = (
+            num(&batches, row, "update"),
+            num(&batches, row, "actor"),
+            num(&batches, row, "policy_version"),
+            num(&batches, row, "first_index"),
+            num(&batches, row, "last_index"),
+            num(&batches, row, "len"),
+            hex(&batches, row, "incarnation"),
+            hex(&batches, row, "digest"),
+        ) else {
+            a.problems.push(format!("batches.csv row {}: unreadable: {:?}", row + 2, batches.rows[row]));
+            continue;
+        };
+        if u == 0 || u as usize > a.updates {
+            a.problems.push(format!("batches.csv row {}: update {u} is not in metrics.csv", row + 2));
+            continue;
+        }
+        if v != u {
+            a.stale += 1;
+            a.problems.push(format!("update {u}: actor {actor}'s share was collected with policy version {v}"));
+        }
+        per_update[u as usize].0 += 1;
+        let Some(i) = sent.iter().position(|h| h.actor == actor as usize && h.incarnation == inc) else {
+            a.mismatched += 1;
+            a.problems.push(format!("update {u}: actor {actor} incarnation {inc:016x} has no record of sending"));
+            continue;
+        };
+        let Some(j) = sent[i].shares.iter().position(|s| s.policy_version == v) else {
+            a.mismatched += 1;
+            a.problems.push(format!("update {u}: actor {actor} ({inc:016x}) never recorded a share of version {v}"));
+            continue;
+        };
+        let s = sent[i].shares[j];
+        if (s.first_index, s.last_index, s.len, s.digest) != (first, last, len, digest) {
+            a.mismatched += 1;
+            a.problems.push(format!(
+                "update {u}: actor {actor}'s share differs from what it sent: trained on {first}..={last} ({len}, digest {digest:016x}), sent {}..={} ({}, digest {:016x})",
+                s.first_index, s.last_index, s.len, s.digest
+            ));
+            continue;
+        }
+        if let Some(earlier) = used[i][j] {
+            a.duplicated += s.len;
+            a.problems
+                .push(format!("update {u}: actor {actor}'s share of version {v} was already used by update {earlier}"));
+            continue;
+        }
+        used[i][j] = Some(u);
+        per_update[u as usize].1 += s.len;
+        a.matched_shares += 1;
+        a.transitions += s.len;
+        a.physics_steps += s.physics_steps + s.discarded_physics_steps;
+    }
+    for (u, &(shares, n)) in per_update.iter().enumerate().skip(1) {
+        if shares != actors || n != b {
+            a.problems.push(format!("update {u}: {shares} shares of {actors}, {n} matched transitions of b = {b}"));
+        }
+    }
+    for (h, used) in sent.iter().zip(&used) {
+        // The shares used are a prefix of what the incarnation sent, in order; what follows
+        // may be unused only when it did not stop normally (its last share was in flight).
+        let k = used.iter().take_while(|x| x.is_some()).count();
+        for (j, s) in h.shares.iter().enumerate() {
+            if j > 0 && s.first_index != h.shares[j - 1].last_index + 1 {
+                a.problems.push(format!(
+                    "actor {} ({:016x}) recorded share {j} starting at {} after one ending at {}",
+                    h.actor,
+                    h.incarnation,
+                    s.first_index,
+                    h.shares[j - 1].last_index
+                ));
+            }
+            if j < k {
+                continue;
+            }
+            if used[j].is_some() {
+                continue;
+            }
+            // Refused by the learner (and recorded so): not lost, counted by reason.
+            let refusal = (0..refusals.rows.len()).find(|&x| {
+                num(&refusals, x, "actor") == Some(h.actor as u64)
+                    && hex(&refusals, x, "incarnation") == Some(h.incarnation)
+                    && num(&refusals, x, "policy_version") == Some(s.policy_version)
+                    && num(&refusals, x, "first_index") == Some(s.first_index)
+            });
+            // A share collected for an update the run never did was in flight when it ended.
+            let in_flight = s.policy_version > a.updates as u64;
+            if let Some(x) = refusal {
+                *a.refused.entry(field(&refusals, x, "reason")).or_default() += 1;
+            } else if !in_flight && (h.stopped || used[j + 1..].iter().any(Option::is_some)) {
+                a.lost += s.len;
+                a.problems.push(format!(
+                    "actor {} ({:016x}) sent version {} (transitions {}..={}) and no update used it",
+                    h.actor, h.incarnation, s.policy_version, s.first_index, s.last_index
+                ));
+            } else {
+                a.unused_tail += s.len;
+            }
+        }
+        if used.windows(2).any(|w| matches!((w[0], w[1]), (Some(x), Some(y)) if y <= x)) {
+            a.problems.push(format!("actor {} ({:016x}): its shares were used out of order", h.actor, h.incarnation));
+        }
+    }
+    if let Some(last) = metrics.rows.len().checked_sub(1) {
+        let gs = num(&metrics, last, "global_step");
+        let ps = num(&metrics, last, "physics_steps");
+        if gs != Some(a.transitions) {
+            a.problems
+                .push(format!("metrics.csv global_step {gs:?}, the actors sent {} that were used", a.transitions));
+        }
+        if ps != Some(a.physics_steps) {
+            a.problems.push(format!("metrics.csv physics_steps {ps:?}, the actors' shares span {}", a.physics_steps));
+        }
+    } else {
+        a.problems.push("metrics.csv has no update".to_owned());
+    }
+    a
 }
 
 /// A CSV file as a header and rows of fields.

@@ -2,59 +2,72 @@
 
 use std::time::Duration;
 
-use dtppo_tests::{Csv, Scratch, children, meta, run_bounded};
+use dtppo_tests::{Audit, Csv, Scratch, audit_run, children, log_file, meta, run_bounded, tail};
 
 use crate::learner_run;
 
 const LIMIT: Duration = Duration::from_secs(600);
 
-/// Checks the audit trail of a finished run against its resolved config.
-fn check_run(s: &Scratch, actors: usize) {
-    check_run_with(s, actors, false)
+/// The per-reason rejection counters in the last row of `metrics.csv`, by reason name.
+fn rejections(s: &Scratch) -> std::collections::BTreeMap<String, f64> {
+    let m = Csv::read(&s.run_dir().join("metrics.csv"));
+    m.header
+        .iter()
+        .filter_map(|h| h.strip_prefix("rejected/"))
+        .map(|r| (r.to_owned(), m.col(&format!("rejected/{r}")).last().copied().unwrap_or(f64::NAN)))
+        .collect()
 }
 
-/// `check_run`; `rejections_expected` allows rejected samples (a rogue publisher).
-fn check_run_with(s: &Scratch, actors: usize, rejections_expected: bool) {
+/// Audits a finished run from outside: every share the learner trained on must be one the
+/// actors recorded sending, bit for bit (digest of the batch rows against the actors' own
+/// digests), each used once, in order, every recorded share used unless its actor was cut
+/// off; the learner's step counters must equal the actors' counts. Then the run's own
+/// files: versions, rejections (`expected` per reason, the rest 0) and the final checkpoint.
+fn check_run_expecting(s: &Scratch, actors: usize, expected: &[(&str, f64)]) -> Audit {
+    check_run_tolerating(s, actors, expected, &[])
+}
+
+/// [`check_run_expecting`], where the reasons in `tolerated` may count anything: they must
+/// then match the shares the audit found refused.
+fn check_run_tolerating(s: &Scratch, actors: usize, expected: &[(&str, f64)], tolerated: &[&str]) -> Audit {
     let dir = s.run_dir();
     let m = meta(&dir);
-    let b = m["resolved"]["hp"]["batch_size"].as_u64().expect("b_δt in meta.json") as usize;
+    let b = m["resolved"]["hp"]["batch_size"].as_u64().expect("b_δt in meta.json");
     let updates = m["resolved"]["total_updates"].as_u64().expect("updates in meta.json") as usize;
-    let audit = Csv::read(&dir.join("batches.csv"));
-    let col = |name| audit.col(name);
-    let (upd, actor, ver, first, last, len) =
-        (col("update"), col("actor"), col("policy_version"), col("first_index"), col("last_index"), col("len"));
-    assert_eq!(audit.rows.len(), updates * actors, "one share per actor per update");
-    let mut next = vec![0f64; actors];
-    for u in 1..=updates {
-        let rows: Vec<usize> = (0..audit.rows.len()).filter(|&i| upd[i] as usize == u).collect();
-        assert_eq!(rows.len(), actors, "update {u}: every actor contributed once");
-        let total: f64 = rows.iter().map(|&i| len[i]).sum();
-        assert_eq!(total as usize, b, "update {u} consumed exactly b_δt transitions");
-        for &i in &rows {
-            let a = actor[i] as usize;
-            assert_eq!(ver[i] as usize, u, "update {u}: actor {a}'s share was collected with the current version");
-            assert_eq!(first[i], next[a], "update {u}: actor {a}'s share continues where the last ended");
-            assert_eq!(last[i] - first[i] + 1.0, len[i], "update {u}: actor {a}'s share is complete");
-            next[a] = last[i] + 1.0;
-        }
-    }
+    let a = audit_run(&dir, actors, b);
+    assert!(a.clean(), "audit of {}: {:#?}", dir.display(), a.problems);
+    assert_eq!(a.updates, updates, "every update of the budget was done");
+    assert_eq!(a.transitions, updates as u64 * b, "the actors' count of transitions used is the budget");
+    assert!(a.incarnations >= actors && a.stopped >= actors, "every actor recorded its shares: {a:?}");
     let metrics = Csv::read(&dir.join("metrics.csv"));
-    assert_eq!(metrics.rows.len(), updates);
     let versions = metrics.col("policy_version");
     for (i, v) in versions.iter().enumerate() {
         assert_eq!(*v as usize, i + 2, "policy version advances by one per update");
     }
-    let rejected = metrics.col("rejected_samples");
-    if rejections_expected {
-        assert!(rejected.last().copied().unwrap_or(0.0) > 0.0, "the rogue samples were counted");
-    } else {
-        assert!(rejected.iter().all(|&r| r == 0.0), "no sample was rejected");
+    let got = rejections(s);
+    assert_eq!(got.len(), 9, "one counter per reason: {got:?}");
+    for (reason, n) in &got {
+        if tolerated.contains(&reason.as_str()) {
+            let refused = a.refused.get(reason).copied().unwrap_or(0) as f64;
+            assert_eq!(*n, refused, "rejected/{reason}: each refusal was of a share an actor recorded sending");
+            continue;
+        }
+        let want = expected.iter().find(|(r, _)| r == reason).map_or(0.0, |&(_, n)| n);
+        assert_eq!(*n, want, "rejected/{reason}");
     }
-    let gs = metrics.col("global_step");
-    assert_eq!(*gs.last().expect("rows"), (updates * b) as f64);
+    let total: f64 = got.values().sum();
+    assert_eq!(metrics.col("rejected_samples").last().copied(), Some(total), "rejected_samples is the sum");
     let ckpt = common::policy::PolicyCheckpoint::read(&dir.join("checkpoint.json")).expect("final checkpoint");
     assert_eq!(ckpt.updates as usize, updates);
     assert!(ckpt.flat_policy().is_some());
+    a
+}
+
+/// [`check_run_expecting`] no rejection, every actor process stopped by the learner.
+fn check_run(s: &Scratch, actors: usize) -> Audit {
+    let a = check_run_expecting(s, actors, &[]);
+    assert_eq!((a.incarnations, a.stopped, a.unused_tail), (actors, actors, 0), "no actor was cut off: {a:?}");
+    a
 }
 
 #[test]
@@ -196,7 +209,8 @@ fn a_killed_actor_is_restarted_and_no_batch_is_short_or_stale() {
     let s = Scratch::new("kill");
     // 40 updates at δt = 16 ms; actor 0 or 1 is SIGKILLed twice while the run goes on.
     let mut c = learner_run(&s, &["--total-physics-steps", "640000"]);
-    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
+    let log = s.runs_dir.join("learner.log");
+    c.stdout(std::process::Stdio::null()).stderr(log_file(&log));
     let mut g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
     let metrics = s.run_dir().join("metrics.csv");
     let start = std::time::Instant::now();
@@ -218,47 +232,13 @@ fn a_killed_actor_is_restarted_and_no_batch_is_short_or_stale() {
         assert!(start.elapsed() < LIMIT, "run did not finish");
         std::thread::sleep(Duration::from_millis(20));
     };
-    assert!(status.success(), "run failed after actor kills");
+    assert!(status.success(), "run failed after actor kills: {}", tail(&log, 20));
     let m = Csv::read(&metrics);
     assert_eq!(m.col("actor_restarts").last().copied(), Some(2.0), "both kills were noticed and restarted");
-    check_run_allowing_restarts(&s, 2);
-}
-
-/// As `check_run`, but a share may restart its actor's transition count at 0 (a new
-/// incarnation).
-fn check_run_allowing_restarts(s: &Scratch, actors: usize) {
-    let dir = s.run_dir();
-    let m = meta(&dir);
-    let b = m["resolved"]["hp"]["batch_size"].as_u64().expect("b") as usize;
-    let updates = m["resolved"]["total_updates"].as_u64().expect("updates") as usize;
-    let audit = Csv::read(&dir.join("batches.csv"));
-    let (upd, actor, ver, first, last, len) = (
-        audit.col("update"),
-        audit.col("actor"),
-        audit.col("policy_version"),
-        audit.col("first_index"),
-        audit.col("last_index"),
-        audit.col("len"),
-    );
-    let mut next = vec![0f64; actors];
-    let mut restarts_seen = 0;
-    for u in 1..=updates {
-        let rows: Vec<usize> = (0..audit.rows.len()).filter(|&i| upd[i] as usize == u).collect();
-        assert_eq!(rows.len(), actors, "update {u}: one share per actor");
-        assert_eq!(rows.iter().map(|&i| len[i]).sum::<f64>() as usize, b, "update {u}: exactly b_δt");
-        for &i in &rows {
-            let a = actor[i] as usize;
-            assert_eq!(ver[i] as usize, u, "update {u}: current version only");
-            if first[i] == 0.0 && next[a] != 0.0 {
-                restarts_seen += 1;
-            } else {
-                assert_eq!(first[i], next[a], "update {u}: actor {a} continues in order");
-            }
-            assert_eq!(last[i] - first[i] + 1.0, len[i]);
-            next[a] = last[i] + 1.0;
-        }
-    }
-    assert_eq!(restarts_seen, 2, "two restarted actors rejoined");
+    // A restarted actor's first share can be refused as stale or duplicate when its killed
+    // predecessor's share for that version had already arrived.
+    let a = check_run_tolerating(&s, 2, &[], &["stale", "duplicate"]);
+    assert_eq!((a.incarnations, a.stopped), (4, 2), "two killed processes and their two successors: {a:?}");
 }
 
 /// metrics.csv without the columns that measure time.
@@ -284,15 +264,52 @@ fn the_same_seed_reproduces_the_run_exactly_and_another_seed_does_not() {
     assert_eq!(ck(&runs[0]).policy, ck(&runs[1]).policy, "bit-identical final weights");
 }
 
+/// A share of `n` made-up but well-formed transitions for actor `actor` under `policy`:
+/// deterministic observations, actions drawn around the policy's mean, their true
+/// log-probabilities, indices from `first`.
+fn made_up_share(
+    policy: &common::policy::FlatPolicy,
+    r: &common::config::Resolved,
+    actor: usize,
+    first: u64,
+    n: usize,
+) -> Vec<common::wire::Transition> {
+    use common::policy::{MAX_ACT, gaussian_log_prob};
+    (0..n)
+        .map(|i| {
+            let x = (first as usize + i) as f32 + 10.0 * actor as f32;
+            let mut t = common::wire::Transition {
+                index: first + i as u64,
+                physics_steps: r.action_repeat as u32,
+                ..Default::default()
+            };
+            for (j, o) in t.obs[..r.obs_dim].iter_mut().enumerate() {
+                *o = (0.37 * x + j as f32).sin();
+            }
+            let mut mean = [0f32; MAX_ACT];
+            policy.mean(&t.obs[..r.obs_dim], &mut mean);
+            for j in 0..r.act_dim {
+                t.action[j] = mean[j] + 0.5 * (1.3 * x + j as f32).cos();
+            }
+            t.log_prob = gaussian_log_prob(&t.action[..r.act_dim], &mean[..r.act_dim], policy.log_std());
+            t.reward = -0.01 * (x % 7.0);
+            t
+        })
+        .collect()
+}
+
 #[test]
-fn malformed_samples_are_rejected_and_counted_without_harm() {
+fn each_malformed_sample_is_refused_under_its_own_reason_without_harm() {
+    use common::audit::{SentLine, SentLog, SentShare, share_digest};
     use common::wire::{self, Capacity, RolloutHeader, ServiceNames, Transition, WIRE_VERSION};
     use iceoryx2::prelude::PortFactory as _;
     let s = Scratch::new("rogue");
-    let mut c = learner_run(&s, &["--total-physics-steps", "640000"]);
-    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
+    // The test is both actors for update 1 — eight refused samples, each wrong in exactly one
+    // respect, among two good shares — then real actor processes join for updates 2..4.
+    let log = s.runs_dir.join("learner.log");
+    let mut c = learner_run(&s, &["--total-physics-steps", "64000", "--no-actors"]);
+    c.stdout(std::process::Stdio::null()).stderr(log_file(&log));
     let mut g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
-    // Join the run's rollout service as a rogue publisher once it exists.
     let node = wire::node(&s.run_id, "rogue").expect("node");
     let names = ServiceNames::new(&s.run_id);
     let start = std::time::Instant::now();
@@ -304,36 +321,109 @@ fn malformed_samples_are_rejected_and_counted_without_harm() {
         {
             break svc;
         }
-        assert!(start.elapsed() < LIMIT, "learner never created its services");
+        assert!(
+            start.elapsed() < LIMIT && g.0.try_wait().expect("waitable").is_none(),
+            "learner never created its services: {}",
+            tail(&log, 20)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let r = actor::run::load_run_config(&s.run_dir()).expect("the run's config");
+    // The initial weights (version 1, kept as history by the weights service).
+    let weights = wire::weights_service(&node, &names, Capacity { actors: 2 }).expect("weights service");
+    let wsub = weights.subscriber_builder().create().expect("weights subscriber");
+    let policy = loop {
+        if let Some(w) = wsub.receive().expect("receive") {
+            assert_eq!(w.user_header().version, 1);
+            let shape = common::policy::PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
+            break common::policy::FlatPolicy::new(shape, w.payload().to_vec()).expect("weights fit");
+        }
+        assert!(start.elapsed() < LIMIT, "no initial weights");
         std::thread::sleep(Duration::from_millis(20));
     };
     let publisher = service.publisher_builder().initial_max_slice_len(2000).create().expect("rogue publisher");
-    let meta = meta(&s.run_dir());
-    let hash = u64::from_str_radix(meta["config_hash"].as_str().expect("hash"), 16).expect("hex");
-    let good = RolloutHeader {
+    let incarnation = [0x7e57_0000_0000_0000u64, 0x7e57_0000_0000_0001];
+    let header = |actor: usize| RolloutHeader {
         wire_version: WIRE_VERSION,
-        config_hash: hash,
-        len: 1000,
-        obs_dim: 9,
-        act_dim: 2,
+        actor_id: actor as u32,
+        config_hash: r.config_hash,
         policy_version: 1,
+        len: r.share(actor) as u32,
+        obs_dim: r.obs_dim as u32,
+        act_dim: r.act_dim as u32,
+        incarnation: incarnation[actor],
         ..RolloutHeader::default()
     };
-    let bad_headers = [
-        RolloutHeader { config_hash: hash ^ 1, ..good }, // another run
-        RolloutHeader { actor_id: 7, ..good },           // no such actor
-        RolloutHeader { len: 5000, ..good },             // claims more than it holds
-        RolloutHeader { obs_dim: 3, ..good },            // wrong sizes
-        RolloutHeader { wire_version: 99, ..good },      // unknown layout
-        RolloutHeader { policy_version: 0, ..good },     // stale
+    let shares: Vec<Vec<Transition>> = (0..2).map(|a| made_up_share(&policy, &r, a, 0, r.share(a))).collect();
+    let good = header(1);
+    let long = made_up_share(&policy, &r, 1, 0, r.share(1) + 1);
+    let gapped = made_up_share(&policy, &r, 1, 5, r.share(1));
+    let samples: Vec<(RolloutHeader, &[Transition])> = vec![
+        (RolloutHeader { wire_version: WIRE_VERSION + 1, ..good }, &shares[1]), // wire_version
+        (RolloutHeader { obs_dim: r.obs_dim as u32 - 1, ..good }, &shares[1]),  // sizes
+        (RolloutHeader { actor_id: 2, ..good }, &shares[1]),                    // actor_id
+        (RolloutHeader { len: good.len + 1, ..good }, &long),                   // length
+        (RolloutHeader { config_hash: r.config_hash ^ 1, ..good }, &shares[1]), // config_hash
+        (RolloutHeader { episodes: 1, episode_return_sum: f64::NAN, episode_length_sum: 40, ..good }, &shares[1]), // episode_stats
+        (RolloutHeader { policy_version: 0, ..good }, &shares[1]), // stale
+        (good, &gapped),                                           // out_of_order
+        (good, &shares[1]),                                        // accepted
+        (good, &shares[1]),                                        // duplicate
+        (header(0), &shares[0]),                                   // accepted: update 1 complete
     ];
-    for h in bad_headers {
-        let mut sample = publisher.loan_slice(10).expect("loan");
+    // What "the actors" sent, recorded the way an actor process records it.
+    for a in 0..2 {
+        let mut sent = SentLog::create(&s.run_dir(), a, incarnation[a]).expect("sent log");
+        let share = SentShare {
+            policy_version: 1,
+            first_index: 0,
+            last_index: shares[a].len() as u64 - 1,
+            len: shares[a].len() as u64,
+            physics_steps: shares[a].iter().map(|t| u64::from(t.physics_steps)).sum(),
+            discarded: 0,
+            discarded_physics_steps: 0,
+            episodes: 0,
+            digest: share_digest(&shares[a], &[0.0; common::wire::MAX_OBS], r.obs_dim, r.act_dim),
+        };
+        sent.write(&SentLine::Share(share)).expect("write");
+        sent.write(&SentLine::Stopped).expect("write");
+    }
+    // One publisher: the learner receives them in this order.
+    for (h, payload) in samples {
+        let mut sample = publisher.loan_slice(payload.len()).expect("loan");
         *sample.user_header_mut() = h;
-        sample.payload_mut().iter_mut().for_each(|t| *t = Transition { reward: f32::NAN, ..Transition::default() });
+        sample.payload_mut().copy_from_slice(payload);
         assert_eq!(sample.send().expect("send"), 1, "delivered to the learner");
     }
-    // Keep the publisher (its samples live in its data segment) until the run ends.
+    // Update 1 done, real actors take over (version 2, their own incarnations, indices from 0).
+    let metrics = s.run_dir().join("metrics.csv");
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 2 {
+        assert!(
+            start.elapsed() < LIMIT && g.0.try_wait().expect("waitable").is_none(),
+            "update 1 never finished: {}",
+            tail(&log, 20)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _actors: Vec<dtppo_tests::Guard> = (0..2)
+        .map(|a| {
+            let mut c = std::process::Command::new(crate::ACTOR);
+            c.args([
+                "run",
+                "--run-id",
+                &s.run_id,
+                "--actor-id",
+                &a.to_string(),
+                "--learner-timeout-s",
+                "60",
+                "--run-dir",
+            ])
+            .arg(s.run_dir())
+            .stdout(std::process::Stdio::null())
+            .stderr(log_file(&s.runs_dir.join(format!("actor-{a}.log"))));
+            dtppo_tests::Guard(c.spawn().expect("actor should start"))
+        })
+        .collect();
     let status = loop {
         if let Some(st) = g.0.try_wait().expect("waitable") {
             break st;
@@ -341,11 +431,31 @@ fn malformed_samples_are_rejected_and_counted_without_harm() {
         assert!(start.elapsed() < LIMIT, "run did not finish");
         std::thread::sleep(Duration::from_millis(20));
     };
+    // Keep the publisher (its samples live in its data segment) until the run ends.
     drop(publisher);
-    assert!(status.success(), "the learner survived malformed samples");
-    let m = Csv::read(&s.run_dir().join("metrics.csv"));
-    assert_eq!(m.col("rejected_samples").last().copied(), Some(6.0), "all six were rejected and counted");
-    check_run_with(&s, 2, true);
+    assert!(status.success(), "the learner survived malformed samples: {}", tail(&log, 20));
+    let reasons = [
+        "wire_version",
+        "sizes",
+        "actor_id",
+        "length",
+        "config_hash",
+        "episode_stats",
+        "stale",
+        "out_of_order",
+        "duplicate",
+    ];
+    // All were refused during update 1, each under its own reason, and said so in the log.
+    let m = Csv::read(&metrics);
+    for reason in reasons {
+        assert_eq!(m.col(&format!("rejected/{reason}"))[0], 1.0, "update 1: rejected/{reason}");
+    }
+    let text = std::fs::read_to_string(&log).expect("learner log");
+    assert_eq!(text.matches("rejected a rollout").count(), reasons.len(), "{text}");
+    // The good shares of update 1 and the real actors' shares after it were trained on
+    // exactly as sent; nothing else was.
+    let a = check_run_expecting(&s, 2, &reasons.map(|r| (r, 1.0)));
+    assert_eq!((a.incarnations, a.stopped, a.matched_shares), (4, 4, 8), "{a:?}");
 }
 
 #[test]
@@ -363,8 +473,10 @@ fn a_slow_learner_loses_nothing() {
 
 #[test]
 fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
-    let budget = ["--total-physics-steps", "160000", "--seed", "5", "--checkpoint-every", "2"];
-    // The uninterrupted reference: 10 updates.
+    // 30 updates: the kill after update 7 leaves a wide margin before the run would end on
+    // its own, however slowly this test process is scheduled.
+    let budget = ["--total-physics-steps", "480000", "--seed", "5", "--checkpoint-every", "2"];
+    // The uninterrupted reference.
     let whole = Scratch::new("resume-ref");
     let out = run_bounded(learner_run(&whole, &budget), LIMIT);
     assert!(out.status.success(), "reference run failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -422,7 +534,9 @@ fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
     assert_eq!(learning_columns(&s), learning_columns(&whole), "the resumed run reproduces the uninterrupted one");
     let ck = |s: &Scratch| common::policy::PolicyCheckpoint::read(&s.run_dir().join("checkpoint.json")).expect("ckpt");
     assert_eq!(ck(&s).policy, ck(&whole).policy, "bit-identical final weights");
-    check_run(&s, 2);
+    let a = check_run_expecting(&s, 2, &[]);
+    // The killed learner's two actors (cut off) and the two the resumed learner launched.
+    assert_eq!((a.incarnations, a.stopped), (4, 2), "{a:?}");
     assert_eq!(leftovers(&s.run_id), Vec::<String>::new(), "the killed run's shared memory is gone");
     // The policy is also stored as safetensors with the documented tensor names.
     let st = std::fs::read_dir(&ckpts)
@@ -433,6 +547,49 @@ fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
     let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("header");
     assert_eq!(header["policy.layer1.weight"]["shape"], serde_json::json!([9, 64]));
+}
+
+#[test]
+fn resume_refuses_while_the_run_is_alive_and_says_what_runs() {
+    let s = Scratch::new("alive");
+    let mut c = learner_run(&s, &["--total-physics-steps", "100000000", "--checkpoint-every", "1"]);
+    let log = s.runs_dir.join("learner.log");
+    c.stdout(std::process::Stdio::null()).stderr(log_file(&log));
+    let mut g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
+    let metrics = s.run_dir().join("metrics.csv");
+    let rows = || std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count().saturating_sub(1));
+    let start = std::time::Instant::now();
+    while rows() < 2 || !s.run_dir().join("checkpoints").exists() {
+        assert!(
+            start.elapsed() < LIMIT && g.0.try_wait().expect("waitable").is_none(),
+            "training never started: {}",
+            tail(&log, 20)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut r = std::process::Command::new(crate::LEARNER);
+    r.current_dir(dtppo_tests::repo_root())
+        .args(["run", "--quiet", "--actor-bin", crate::ACTOR, "--resume"])
+        .arg(s.run_dir());
+    let out = run_bounded(r, LIMIT);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "resume of a live run must be refused: {err}");
+    assert!(err.contains("still running"), "{err}");
+    assert!(err.contains(&format!("dtppo-learner (pid {})", g.0.id())), "names the learner: {err}");
+    for kid in children(g.0.id()) {
+        assert!(err.contains(&format!("(pid {kid})")), "names actor pid {kid}: {err}");
+    }
+    // The live run was left alone: it keeps training.
+    let seen = rows();
+    while rows() < seen + 2 {
+        assert!(
+            start.elapsed() < LIMIT && g.0.try_wait().expect("waitable").is_none(),
+            "the live run was harmed: {}",
+            tail(&log, 20)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!leftovers(&s.run_id).is_empty());
 }
 
 #[test]

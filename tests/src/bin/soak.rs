@@ -1,23 +1,15 @@
 //! `dtppo-soak` (`make soak`): trains for a bounded time while SIGKILLing random actors
 //! (the learner restarts them) and once the learner (then resumes the run), and prints
-//! kills survived, updates done, transitions lost or duplicated (must be 0), resumes.
-//! Exit status 1 when anything was lost or duplicated.
+//! kills survived, updates done, resumes, and the audit of `dtppo_tests::audit_run`: the
+//! actors' own records of every share they sent against the digests of what the learner
+//! trained on — transitions lost, duplicated, altered or stale (must all be 0).
+//! Exit status 1 when the audit found any problem.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dtppo_tests::{arg, children};
-
-fn rows(path: &Path) -> Vec<Vec<String>> {
-    std::fs::read_to_string(path)
-        .unwrap_or_default()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(str::to_owned).collect())
-        .collect()
-}
+use dtppo_tests::{arg, audit_run, children};
 
 /// A tiny deterministic generator for kill times and victims (xorshift64*).
 struct Rng(u64);
@@ -80,7 +72,11 @@ fn main() {
             let _ = learner.kill();
             let _ = learner.wait();
             learner_kills += 1;
-            std::thread::sleep(Duration::from_millis(500));
+            // Its actors notice and exit on their own; `--resume` refuses while any lives.
+            let gone_by = Instant::now() + Duration::from_secs(60);
+            while learner::resume::live_processes(&run_id).map_or(true, |l| !l.is_empty()) && Instant::now() < gone_by {
+                std::thread::sleep(Duration::from_millis(50));
+            }
             let resume =
                 vec!["run".to_owned(), "--quiet".to_owned(), "--resume".to_owned(), run_dir.display().to_string()];
             learner = spawn(&bin_dir, &root, &resume, &log);
@@ -104,49 +100,29 @@ fn main() {
     let _ = learner.kill();
     let _ = learner.wait();
 
-    // Audit: every update holds exactly b transitions of its own version, and within an
-    // actor incarnation (a run of indices from 0) no index appears twice or is skipped.
+    // Audit: what the actors recorded sending (their own files) against what the learner
+    // trained on (digests of the batch rows) and counted.
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("meta.json")).unwrap_or_default())
             .unwrap_or_default();
     let b = meta["resolved"]["hp"]["batch_size"].as_u64().unwrap_or(0);
-    let audit = rows(&run_dir.join("batches.csv"));
-    let mut per_update: HashMap<u64, u64> = HashMap::new();
-    let mut next: HashMap<u64, u64> = HashMap::new();
-    let (mut lost, mut duplicated, mut stale) = (0u64, 0u64, 0u64);
-    for r in &audit {
-        let f = |i: usize| r.get(i).and_then(|x| x.parse::<u64>().ok()).unwrap_or(0);
-        let (u, a, v, first, last, len) = (f(0), f(1), f(2), f(3), f(4), f(5));
-        *per_update.entry(u).or_default() += len;
-        if v != u {
-            stale += len;
-        }
-        let expected = next.get(&a).copied().unwrap_or(0);
-        if first != expected && first != 0 {
-            if first < expected {
-                duplicated += expected - first;
-            } else {
-                lost += first - expected;
-            }
-        }
-        next.insert(a, last + 1);
-    }
-    for (_, n) in per_update.iter() {
-        if *n != b {
-            lost += b.saturating_sub(*n);
-            duplicated += n.saturating_sub(b);
-        }
-    }
-    let updates = per_update.len();
+    let audit = audit_run(&run_dir, 2, b);
     println!("soak: {seconds:.0} s");
     println!("kills survived: {actor_kills} actors, {learner_kills} learner");
     println!("resumes: {resumes}");
-    println!("updates done: {updates}");
-    println!("transitions lost: {lost}");
-    println!("transitions duplicated: {duplicated}");
-    println!("stale transitions used: {stale}");
+    println!("updates done: {}", audit.updates);
+    println!("actor processes: {}", audit.incarnations);
+    println!("transitions trained on, as the actors sent them: {}", audit.transitions);
+    println!("transitions lost: {}", audit.lost);
+    println!("transitions duplicated: {}", audit.duplicated);
+    println!("shares altered or without a record: {}", audit.mismatched);
+    println!("stale shares used: {}", audit.stale);
+    println!("transitions in flight at a kill, unused: {}", audit.unused_tail);
+    for p in audit.problems.iter().take(20) {
+        println!("problem: {p}");
+    }
     let _ = std::fs::remove_dir_all(&runs_dir);
-    if lost + duplicated + stale > 0 || updates == 0 {
+    if !audit.clean() || audit.updates == 0 {
         std::process::exit(1);
     }
 }
