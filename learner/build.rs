@@ -9,12 +9,22 @@ fn git(args: &[&str]) -> Option<String> {
 }
 
 fn main() {
-    // Rerun when the commit, the index or any source of the workspace changes.
-    for p in ["../.git/HEAD", "../.git/index", "../Cargo.lock", "src", "../common/src", "../actor/src"] {
+    // Rerun when the commit, the index or any source of the workspace changes. The git
+    // files are found through git (in a worktree `.git` is a file, and a path that does not
+    // exist would make cargo rerun this script, and rebuild the crate, on every build).
+    for p in ["../Cargo.lock", "src", "../common/src", "../actor/src"] {
         println!("cargo:rerun-if-changed={p}");
     }
-    if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"]) {
-        println!("cargo:rerun-if-changed=../.git/{r}");
+    for f in ["HEAD", "index"] {
+        if let Some(p) = git(&["rev-parse", "--git-path", f]).filter(|p| std::path::Path::new(p).exists()) {
+            println!("cargo:rerun-if-changed={p}");
+        }
+    }
+    if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"])
+        && let Some(p) = git(&["rev-parse", "--git-common-dir"]).map(|d| format!("{d}/{r}"))
+        && std::path::Path::new(&p).exists()
+    {
+        println!("cargo:rerun-if-changed={p}");
     }
     let hash = match git(&["rev-parse", "HEAD"]) {
         Some(h) => {

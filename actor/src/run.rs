@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use common::audit::{SentLine, SentLog, SentShare, ShareDigest};
 use common::config::{Protocol, Resolved, RunConfig, actor_seed};
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape, gaussian_log_prob};
 use common::wire::{
@@ -69,9 +70,17 @@ pub enum ActorError {
     /// Replaying the weights log for a resume failed.
     #[error("cannot replay to resume: {0}")]
     Replay(String),
-    /// No weights for too long.
+    /// No new weights for too long.
     #[error("no new weights from the learner for {0:?}; is it running?")]
     LearnerGone(Duration),
+    /// The actor's own record of what it sent (`sent/…jsonl`) could not be written.
+    #[error("sent log {path}: {source}")]
+    SentLog {
+        /// The file.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
 }
 
 fn ipc(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> ActorError {
@@ -139,13 +148,13 @@ fn collect_share<'a, E: crate::env::Env>(
     next_index: &mut u64,
     header: &mut RolloutHeader,
     slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
-) {
-    let ended = collect(stepper, sampler, r, next_index, header, slots);
+) -> Written {
+    let w = collect(stepper, sampler, r, next_index, header, slots);
     // The last kept transition bootstraps from its own next observation (not, as in the
     // authors' code, from the buffer's last one: see ppo-defaults.md).
     header.bootstrap_obs = [0.0; MAX_OBS];
     header.bootstrap_obs[..r.obs_dim].copy_from_slice(stepper.obs());
-    if r.config.protocol == Protocol::Paper && !ended {
+    if r.config.protocol == Protocol::Paper && !w.ended {
         let mut action = [0f32; MAX_ACT];
         let mut final_obs = [0f32; MAX_OBS];
         loop {
@@ -162,11 +171,22 @@ fn collect_share<'a, E: crate::env::Env>(
         }
     }
     header.nonfinite_resets = stepper.nonfinite_resets();
+    w
+}
+
+/// What the actor itself counted while writing a share (its own record, [`common::audit`]).
+struct Written {
+    /// Every transition as written, in order (closed with the bootstrap observation).
+    digest: ShareDigest,
+    /// Physics steps of the written transitions.
+    physics_steps: u64,
+    /// Whether the share's last transition ended an episode.
+    ended: bool,
 }
 
 /// Steps `stepper` with the policy for one share, writing each transition in place into
-/// `slots` and the share's episode statistics into `header`. Returns whether the share's
-/// last transition ended an episode.
+/// `slots` and the share's episode statistics into `header`; hashes every transition as
+/// written.
 fn collect<'a, E: crate::env::Env>(
     stepper: &mut Repeated<E>,
     sampler: &mut Sampler,
@@ -174,9 +194,9 @@ fn collect<'a, E: crate::env::Env>(
     next_index: &mut u64,
     header: &mut RolloutHeader,
     slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
-) -> bool {
+) -> Written {
     let mut final_obs = [0f32; MAX_OBS];
-    let mut ended = false;
+    let mut w = Written { digest: ShareDigest::new(), physics_steps: 0, ended: false };
     for slot in slots {
         let mut t = Transition { index: *next_index, ..Transition::default() };
         *next_index += 1;
@@ -189,15 +209,17 @@ fn collect<'a, E: crate::env::Env>(
         if step.truncated {
             t.final_obs = final_obs;
         }
-        ended = end.is_some();
+        w.ended = end.is_some();
         if let Some(e) = end {
             header.episodes += 1;
             header.episode_return_sum += e.episode_return;
             header.episode_length_sum += e.physics_steps;
         }
+        w.digest.push_transition(&t, r.obs_dim, r.act_dim);
+        w.physics_steps += u64::from(t.physics_steps);
         slot.write(t);
     }
-    ended
+    w
 }
 
 /// Rebuilds the actor's state for a resumed run: collects (and discards) its shares for
@@ -298,6 +320,12 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     tracing::info!(actor = args.actor_id, share, seed, "actor attached");
 
     let incarnation = incarnation_id();
+    let mut sent_log = SentLog::create(&args.run_dir, args.actor_id, incarnation).map_err(|source| {
+        ActorError::SentLog { path: common::audit::sent_path(&args.run_dir, args.actor_id, incarnation), source }
+    })?;
+    let mut record = |line: SentLine| {
+        sent_log.write(&line).map_err(|source| ActorError::SentLog { path: sent_log.path().to_owned(), source })
+    };
     let mut stats = SendStats::default();
     let mut version = 0u64;
     let mut next_index = 0u64;
@@ -317,6 +345,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
                 }
                 if h.flags & WEIGHTS_FLAG_STOP != 0 {
                     stats.report(args.actor_id, stepper.nonfinite_resets());
+                    record(SentLine::Stopped)?;
                     return Ok(ActorExit::Stopped);
                 }
                 if h.version > version {
@@ -363,8 +392,28 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
             incarnation,
             ..RolloutHeader::default()
         };
-        collect_share(&mut stepper, &mut sampler, &r, &mut next_index, &mut header, sample.payload_mut().iter_mut());
+        let first_index = next_index;
+        let w = collect_share(
+            &mut stepper,
+            &mut sampler,
+            &r,
+            &mut next_index,
+            &mut header,
+            sample.payload_mut().iter_mut(),
+        );
         *sample.user_header_mut() = header;
+        // Recorded before sending: a share the learner may train on is always on record.
+        record(SentLine::Share(SentShare {
+            policy_version: version,
+            first_index,
+            last_index: next_index - 1,
+            len: share as u64,
+            physics_steps: w.physics_steps,
+            discarded: header.discarded_transitions,
+            discarded_physics_steps: header.discarded_physics_steps,
+            episodes: u64::from(header.episodes),
+            digest: w.digest.finish(&header.bootstrap_obs[..r.obs_dim]),
+        }))?;
         // SAFETY: the loop above wrote every element of the slice.
         let sample = unsafe { sample.assume_init() };
         let delivered = sample.send().map_err(|e| ipc("rollout send")(&e))?;

@@ -2,7 +2,7 @@
 //! then its place in the actor's sequence — before its payload is read; a refused sample
 //! is counted under the one reason that refused it.
 
-use common::config::Resolved;
+use common::config::{Protocol, Resolved};
 use common::wire::{RolloutHeader, WIRE_VERSION};
 
 /// Why a rollout sample was refused.
@@ -173,12 +173,31 @@ pub fn check_header(h: &RolloutHeader, payload_len: usize, r: &Resolved) -> Resu
     check_episode_stats(h, r).map_err(|m| reject(R::EpisodeStats, m))
 }
 
-/// The share's episode statistics are possible: at most one episode ends per transition,
-/// the return sum is finite, and each episode lasted 1..=the episode length in physics steps.
+/// The share's episode statistics are possible: at most one episode ends per transition
+/// (plus the one that ends in a discarded surplus), the return sum is finite, each episode
+/// lasted 1..=the episode length in physics steps, and a surplus exists only under
+/// `protocol = "paper"`, shorter than an episode, k physics steps per transition at most.
 fn check_episode_stats(h: &RolloutHeader, r: &Resolved) -> Result<(), String> {
+    let (dt, dp) = (h.discarded_transitions, h.discarded_physics_steps);
+    let max_len = r.episode_physics_steps as u64;
+    match r.config.protocol {
+        Protocol::ExactBatch if dt != 0 || dp != 0 => {
+            return Err(format!(
+                "discarded_transitions {dt} / discarded_physics_steps {dp} under protocol exact-batch (must be 0)"
+            ));
+        }
+        Protocol::Paper if dt >= max_len || dp < dt || dp > dt.saturating_mul(r.action_repeat as u64) => {
+            return Err(format!(
+                "discarded_transitions {dt} / discarded_physics_steps {dp} (allowed: fewer than {max_len} transitions, 1..={} physics steps each)",
+                r.action_repeat
+            ));
+        }
+        _ => {}
+    }
     let episodes = u64::from(h.episodes);
-    if episodes > u64::from(h.len) {
-        return Err(format!("episodes {episodes} in a share of {} transitions (allowed 0..={})", h.len, h.len));
+    let most = u64::from(h.len) + u64::from(dt > 0);
+    if episodes > most {
+        return Err(format!("episodes {episodes} in a share of {} transitions (allowed 0..={most})", h.len));
     }
     if !h.episode_return_sum.is_finite() {
         return Err(format!("episode_return_sum {} (must be finite)", h.episode_return_sum));
@@ -186,7 +205,6 @@ fn check_episode_stats(h: &RolloutHeader, r: &Resolved) -> Result<(), String> {
     if episodes == 0 && h.episode_return_sum != 0.0 {
         return Err(format!("episode_return_sum {} with no episode ended (must be 0)", h.episode_return_sum));
     }
-    let max_len = r.episode_physics_steps as u64;
     let (lo, hi) = (episodes, episodes.saturating_mul(max_len));
     if h.episode_length_sum < lo || h.episode_length_sum > hi {
         return Err(format!(
@@ -322,6 +340,12 @@ mod tests {
                 RejectReason::EpisodeStats,
                 "no episode ended",
             ),
+            (
+                RolloutHeader { discarded_transitions: 3, discarded_physics_steps: 12, ..g },
+                n,
+                RejectReason::EpisodeStats,
+                "exact-batch",
+            ),
         ];
         for (h, len, reason, says) in cases {
             let e = check_header(&h, len, &r).expect_err(says);
@@ -331,6 +355,37 @@ mod tests {
         // No episode ended: zero sums are fine.
         let none = RolloutHeader { episodes: 0, episode_return_sum: 0.0, episode_length_sum: 0, ..g };
         assert_eq!(check_header(&none, n, &r), Ok(()));
+    }
+
+    #[test]
+    fn paper_protocol_surplus_must_be_possible() {
+        let mut o = common::config::Overrides::default();
+        o.set_raw("protocol=\"paper\"").expect("override");
+        o.set_raw("actors=1").expect("override");
+        let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/reacher.toml"));
+        let r = RunConfig::load(path, &o).expect("loads").resolve().expect("resolves");
+        let k = r.action_repeat as u64;
+        let g = RolloutHeader { actor_id: 0, len: r.share(0) as u32, ..good(&r) };
+        let n = g.len as usize;
+        let ok = RolloutHeader { discarded_transitions: 10, discarded_physics_steps: 10 * k, ..g };
+        assert_eq!(check_header(&ok, n, &r), Ok(()));
+        // The episode that ended in the surplus counts: one more than the share's rows.
+        let every = RolloutHeader { episodes: g.len + 1, episode_length_sum: u64::from(g.len + 1), ..ok };
+        assert_eq!(check_header(&every, n, &r), Ok(()));
+        let bad = [
+            RolloutHeader { episodes: g.len + 2, episode_length_sum: u64::from(g.len + 2), ..ok },
+            RolloutHeader { discarded_physics_steps: 10 * k + 1, ..ok },
+            RolloutHeader { discarded_physics_steps: 9, ..ok },
+            RolloutHeader {
+                discarded_transitions: r.episode_physics_steps as u64,
+                discarded_physics_steps: r.episode_physics_steps as u64,
+                ..ok
+            },
+        ];
+        for h in bad {
+            let e = check_header(&h, n, &r).expect_err("impossible surplus");
+            assert_eq!(e.reason, RejectReason::EpisodeStats, "{}", e.message);
+        }
     }
 
     #[test]

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::audit::ShareDigest;
 use common::config::{Protocol, Resolved, Truncation};
 use common::policy::PolicyShape;
 use common::wire::{
@@ -16,7 +17,8 @@ use iceoryx2::prelude::*;
 
 use crate::checkpoint::{self, Checkpoint};
 use crate::gae::{End, gae, next_values};
-use crate::metrics::{AuditRow, MetricsRow, RunFiles};
+use crate::intake::{self, Rejections, Sequences};
+use crate::metrics::{AuditRow, MetricsRow, RejectionRow, RunFiles};
 use crate::ppo::{Batch, Ppo, PpoConfig};
 use crate::resume::{self, LearnerState};
 use common::weights_log::{self, WeightsLogWriter};
@@ -326,50 +328,6 @@ impl Ports {
     }
 }
 
-/// Counters of what the learner refused.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Rejections {
-    /// Samples whose header did not match the run (hash, sizes, id, wire version).
-    pub malformed: u64,
-    /// Samples collected under an older policy version.
-    pub stale: u64,
-    /// A second share from the same actor for the same update.
-    pub duplicate: u64,
-    /// Shares whose transition indices did not continue the actor's previous share.
-    pub out_of_order: u64,
-}
-
-fn header_problem(h: &RolloutHeader, payload_len: usize, r: &Resolved) -> Option<String> {
-    let actor = h.actor_id as usize;
-    if h.wire_version != WIRE_VERSION {
-        return Some(format!("wire version {} (expected {WIRE_VERSION})", h.wire_version));
-    }
-    if h.obs_dim as usize != r.obs_dim || h.act_dim as usize != r.act_dim {
-        return Some(format!(
-            "observation/action sizes {} / {} (this run's task {} has {} / {})",
-            h.obs_dim,
-            h.act_dim,
-            r.config.task.name(),
-            r.obs_dim,
-            r.act_dim
-        ));
-    }
-    if actor >= r.config.actors {
-        return Some(format!("actor id {actor} (allowed 0..{})", r.config.actors));
-    }
-    let share = r.share(actor);
-    if h.len as usize != share || payload_len != share {
-        return Some(format!("length {} / payload {payload_len} (expected {share})", h.len));
-    }
-    if h.config_hash != r.config_hash {
-        return Some(format!(
-            "config hash {:016x} (expected {:016x}: the actor runs another config — task, δt or hyper-parameters differ)",
-            h.config_hash, r.config_hash
-        ));
-    }
-    None
-}
-
 type RolloutSample = iceoryx2::sample::Sample<Ipc, [Transition], RolloutHeader>;
 
 /// How transition `t` ends for GAE: a time-limit cut-off bootstraps under
@@ -450,17 +408,16 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         path: log_path.clone(),
         source,
     })?;
-    let mut publish = |ports: &Ports, version: u64, w: &[f32]| -> Result<(), TrainError> {
+    let publish = |wlog: &mut WeightsLogWriter, ports: &Ports, version: u64, w: &[f32]| -> Result<(), TrainError> {
         wlog.append(version, w).map_err(|source| TrainError::Io { what: "append", path: log_path.clone(), source })?;
         ports.publish(version, w, 0)
     };
-    publish(&ports, version, &ppo.policy_flat())?;
+    publish(&mut wlog, &ports, version, &ppo.policy_flat())?;
     let resumed = opts.resume.clone();
     let start = Instant::now() - Duration::from_secs_f64(resumed.as_ref().map_or(0.0, |s| s.wall_s));
     let mut rejections = resumed.as_ref().map_or_else(Rejections::default, |s| s.rejections);
-    let mut next_index = resumed.as_ref().map_or_else(|| vec![0u64; cfg.actors], |s| s.next_index.clone());
     // Actor processes of an interrupted run are gone; every actor is new to this learner.
-    let mut incarnation: Vec<Option<u64>> = vec![None; cfg.actors];
+    let mut seq = Sequences::new(resumed.as_ref().map_or_else(|| vec![0u64; cfg.actors], |s| s.next_index.clone()));
     let mut nonfinite_by_incarnation: std::collections::HashMap<u64, u64> = Default::default();
     let mut nonfinite: Vec<u64>;
     let mut physics_steps = resumed.as_ref().map_or(0, |s| s.physics_steps);
@@ -479,7 +436,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let mut update = resumed.as_ref().map_or(0, |s| s.update);
     let mut skipped_updates = 0u64;
     let shape_for_ckpt = shape;
-    let save = |s: LearnerState| -> Result<(), TrainError> {
+    // The weights log goes to disk before the checkpoint that a resume would replay it for.
+    let save = |wlog: &mut WeightsLogWriter, s: LearnerState| -> Result<(), TrainError> {
+        wlog.sync().map_err(|source| TrainError::Io { what: "sync", path: log_path.clone(), source })?;
         let tensors = resume::policy_tensors(shape_for_ckpt, &s.ppo.policy);
         resume::save(&run_dir, &s, &tensors, 2).map(|_| ()).map_err(|e| TrainError::Resume(e.to_string()))
     };
@@ -493,43 +452,24 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         while have < cfg.actors {
             while let Some(sample) = ports.rollout_sub.receive().map_err(|e| ipc("rollout receive")(&e))? {
                 let h = *sample.user_header();
-                if let Some(problem) = header_problem(&h, sample.payload().len(), r) {
-                    rejections.malformed += 1;
-                    tracing::warn!("rejected a rollout: {problem}");
+                let first = sample.payload().first().map(|t| t.index);
+                let verdict = intake::check_header(&h, sample.payload().len(), r)
+                    .and_then(|()| seq.accept(&h, first, version, shares[h.actor_id as usize].is_some()));
+                if let Err(e) = verdict {
+                    rejections.count(e.reason);
+                    tracing::warn!("rejected a rollout ({}): {}", e.reason.name(), e.message);
+                    files.rejection(&RejectionRow {
+                        update,
+                        actor: h.actor_id,
+                        incarnation: h.incarnation,
+                        policy_version: h.policy_version,
+                        first_index: first.unwrap_or(0),
+                        len: sample.payload().len(),
+                        reason: e.reason,
+                    })?;
                     continue;
                 }
                 let a = h.actor_id as usize;
-                if h.policy_version != version {
-                    rejections.stale += 1;
-                    continue;
-                }
-                if shares[a].is_some() {
-                    rejections.duplicate += 1;
-                    continue;
-                }
-                let first = sample.payload().first().map(|t| t.index);
-                match incarnation[a] {
-                    Some(known) if known == h.incarnation => {}
-                    Some(_) => {
-                        // A restarted actor process under this id: its transitions count from 0.
-                        tracing::info!("actor {a} rejoined (new incarnation {:016x})", h.incarnation);
-                        incarnation[a] = Some(h.incarnation);
-                        next_index[a] = 0;
-                    }
-                    None => {
-                        // First share this learner process sees from actor `a`: it continues the
-                        // count (a resumed actor replayed its shares) or starts one (a fresh actor).
-                        incarnation[a] = Some(h.incarnation);
-                        if first == Some(0) {
-                            next_index[a] = 0;
-                        }
-                    }
-                }
-                if sample.payload().first().map(|t| t.index) != Some(next_index[a]) {
-                    rejections.out_of_order += 1;
-                    tracing::warn!("actor {a}: share does not continue at transition {}", next_index[a]);
-                    continue;
-                }
                 shares[a] = Some(sample);
                 have += 1;
                 if let Some(ac) = actors.as_mut() {
@@ -570,9 +510,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let mut rewards = Vec::with_capacity(b);
         let mut ends = Vec::with_capacity(b);
         let mut extra_obs: Vec<f32> = Vec::new(); // bootstrap and cut-off observations
-        let mut extra_of = Vec::with_capacity(b); // index into extra_obs rows, per transition
+        let mut extra_of = Vec::with_capacity(b); // per transition: the extra_obs row it bootstraps from
+        let mut fin_of = Vec::with_capacity(b); // per transition: the extra_obs row of its cut-off observation
         let mut share_bounds = Vec::with_capacity(cfg.actors);
-        let mut episodes = 0u32;
+        let mut audit = Vec::with_capacity(cfg.actors);
+        let mut episodes = 0u64;
+        let mut flags = Vec::with_capacity(b); // as sent, for the digest of what is trained on
         let mut return_sum = 0f64;
         let mut length_sum = 0u64;
         let mut update_physics = 0u64;
@@ -585,35 +528,42 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 batch.actions.extend_from_slice(&t.action[..r.act_dim]);
                 batch.log_probs.push(t.log_prob);
                 rewards.push(t.reward);
+                flags.push(t.flags);
                 update_physics += u64::from(t.physics_steps);
                 let end = end_of(t, cfg.truncation);
                 ends.push(end);
-                if end == End::Truncated {
-                    extra_of.push(Some(extra_obs.len() / r.obs_dim));
+                // Every cut-off keeps its final observation (the digest covers it); GAE
+                // bootstraps from it unless `truncation = "paper"` made the cut-off terminal.
+                if t.truncated() {
+                    let row = extra_obs.len() / r.obs_dim;
                     extra_obs.extend_from_slice(&t.final_obs[..r.obs_dim]);
+                    fin_of.push(Some(row));
+                    extra_of.push((end == End::Truncated).then_some(row));
                 } else {
+                    fin_of.push(None);
                     extra_of.push(None);
                 }
             }
             let boot_row = extra_obs.len() / r.obs_dim;
             extra_obs.extend_from_slice(&h.bootstrap_obs[..r.obs_dim]);
             share_bounds.push((start_row, batch.log_probs.len(), boot_row));
-            next_index[a] += s.payload().len() as u64;
             // The paper protocol's surplus was simulated: it counts against the budget.
             update_physics += h.discarded_physics_steps;
             discarded += h.discarded_transitions;
-            episodes += h.episodes;
+            episodes += u64::from(h.episodes);
             nonfinite_by_incarnation.insert(h.incarnation, h.nonfinite_resets);
             return_sum += h.episode_return_sum;
             length_sum += h.episode_length_sum;
-            files.audit(&AuditRow {
+            audit.push(AuditRow {
                 update,
                 actor: a,
                 policy_version: h.policy_version,
                 first_index: s.payload().first().map_or(0, |t| t.index),
                 last_index: s.payload().last().map_or(0, |t| t.index),
                 len: s.payload().len(),
-            })?;
+                incarnation: h.incarnation,
+                digest: 0, // from the batch rows, once assembled
+            });
         }
         drop(shares); // hand the shared-memory samples back to the actors
         nonfinite = nonfinite_by_incarnation.values().copied().collect();
@@ -637,6 +587,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             batch.advantages.extend_from_slice(&adv);
             batch.returns.extend_from_slice(&ret);
         }
+        // What the update trains on, share by share, from the batch rows themselves (not
+        // the headers): the tests compare it with each actor's record of what it sent.
+        for (row, &(lo, hi, boot)) in audit.iter_mut().zip(&share_bounds) {
+            row.digest =
+                batch_digest(&batch, &rewards, &flags, &extra_obs, &fin_of, (lo, hi, boot), r.obs_dim, r.act_dim);
+            files.audit(row)?;
+        }
         let explained_variance = explained_variance(values, &batch.returns);
         let assemble_s = t_update.elapsed().as_secs_f64();
         let t_epochs = Instant::now();
@@ -656,10 +613,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         // next batch is collected fresh and no actor waits forever.
         version += 1;
         if !last {
-            publish(&ports, version, &ppo.policy_flat())?;
+            publish(&mut wlog, &ports, version, &ppo.policy_flat())?;
         }
         let publish_s = t_publish.elapsed().as_secs_f64();
-        let episodic_return = if episodes > 0 { return_sum / f64::from(episodes) } else { f64::NAN };
+        let episodic_return = if episodes > 0 { return_sum / episodes as f64 } else { f64::NAN };
         if episodes > 0 {
             recent_returns.push(episodic_return);
         }
@@ -670,7 +627,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             physics_steps,
             wall_s,
             episodic_return,
-            episodic_length: if episodes > 0 { length_sum as f64 / f64::from(episodes) } else { f64::NAN },
+            episodic_length: if episodes > 0 { length_sum as f64 / episodes as f64 } else { f64::NAN },
             episodes,
             policy_loss: stats.policy_loss,
             value_loss: stats.value_loss,
@@ -685,26 +642,29 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
             epochs_s,
             publish_s,
             skipped: stats.skipped,
-            rejected: rejections.malformed + rejections.stale + rejections.duplicate + rejections.out_of_order,
+            rejections,
             actor_restarts: actors.as_ref().map_or(0, |a| a.restarts),
             nonfinite_resets: nonfinite.iter().sum(),
             discarded_transitions: discarded,
         };
         files.metrics(&row)?;
         if opts.checkpoint_every > 0 && update.is_multiple_of(opts.checkpoint_every) && !last {
-            save(LearnerState {
-                update,
-                version,
-                physics_steps,
-                agent_steps,
-                next_index: next_index.clone(),
-                incarnation: incarnation.clone(),
-                recent_returns: recent_returns.clone(),
-                rejections,
-                discarded_transitions: discarded,
-                wall_s,
-                ppo: ppo.state(),
-            })?;
+            save(
+                &mut wlog,
+                LearnerState {
+                    update,
+                    version,
+                    physics_steps,
+                    agent_steps,
+                    next_index: seq.next_index.clone(),
+                    incarnation: seq.incarnation.clone(),
+                    recent_returns: recent_returns.clone(),
+                    rejections,
+                    discarded_transitions: discarded,
+                    wall_s,
+                    ppo: ppo.state(),
+                },
+            )?;
         }
         progress.show(&row, cfg.total_physics_steps);
         if ports.interrupted() {
@@ -713,19 +673,22 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
     }
     progress.finish();
-    save(LearnerState {
-        update,
-        version,
-        physics_steps,
-        agent_steps,
-        next_index: next_index.clone(),
-        incarnation: incarnation.clone(),
-        recent_returns: recent_returns.clone(),
-        rejections,
-        discarded_transitions: discarded,
-        wall_s: start.elapsed().as_secs_f64(),
-        ppo: ppo.state(),
-    })?;
+    save(
+        &mut wlog,
+        LearnerState {
+            update,
+            version,
+            physics_steps,
+            agent_steps,
+            next_index: seq.next_index.clone(),
+            incarnation: seq.incarnation.clone(),
+            recent_returns: recent_returns.clone(),
+            rejections,
+            discarded_transitions: discarded,
+            wall_s: start.elapsed().as_secs_f64(),
+            ppo: ppo.state(),
+        },
+    )?;
     // Tell actors to stop; they exit when they read it.
     ports.publish(version + 1, &ppo.policy_flat(), WEIGHTS_FLAG_STOP)?;
     checkpoint::write_atomic(
@@ -768,6 +731,38 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
         wall_s: start.elapsed().as_secs_f64(),
         interrupted,
     })
+}
+
+/// The [`ShareDigest`] of one share as assembled for the update: rows `lo..hi` of the batch
+/// (observation, action, log-probability) with their reward, flags and, for cut-offs, final
+/// observation, closed with the bootstrap observation `extra_obs[boot]`.
+#[allow(clippy::too_many_arguments)]
+fn batch_digest(
+    batch: &Batch,
+    rewards: &[f32],
+    flags: &[u32],
+    extra_obs: &[f32],
+    fin_of: &[Option<usize>],
+    (lo, hi, boot): (usize, usize, usize),
+    obs_dim: usize,
+    act_dim: usize,
+) -> u64 {
+    fn row(v: &[f32], i: usize, n: usize) -> &[f32] {
+        &v[i * n..(i + 1) * n]
+    }
+    let mut d = ShareDigest::new();
+    for t in lo..hi {
+        let fin = fin_of[t].map(|e| row(extra_obs, e, obs_dim));
+        d.push(
+            row(&batch.obs, t, obs_dim),
+            row(&batch.actions, t, act_dim),
+            batch.log_probs[t],
+            rewards[t],
+            flags[t],
+            fin,
+        );
+    }
+    d.finish(row(extra_obs, boot, obs_dim))
 }
 
 /// 1 − Var(returns − values) / Var(returns) (CleanRL's `losses/explained_variance`).

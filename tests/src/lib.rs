@@ -130,6 +130,9 @@ pub struct Audit {
     pub transitions: u64,
     /// Physics steps of those shares, by the actors' count (sent and discarded).
     pub physics_steps: u64,
+    /// Transitions the actors collected after those shares and threw away
+    /// (`protocol = "paper"`), by their count.
+    pub discarded: u64,
     /// Transitions no update in the final run used, either at the end of an incarnation
     /// that did not stop normally (killed, or its learner killed) or collected for an update
     /// the run never did (in flight when it was interrupted).
@@ -239,6 +242,7 @@ pub fn audit_run(run_dir: &Path, actors: usize, b: u64) -> Audit {
         a.matched_shares += 1;
         a.transitions += s.len;
         a.physics_steps += s.physics_steps + s.discarded_physics_steps;
+        a.discarded += s.discarded;
     }
     for (u, &(shares, n)) in per_update.iter().enumerate().skip(1) {
         if shares != actors || n != b {
@@ -299,6 +303,10 @@ pub fn audit_run(run_dir: &Path, actors: usize, b: u64) -> Audit {
         }
         if ps != Some(a.physics_steps) {
             a.problems.push(format!("metrics.csv physics_steps {ps:?}, the actors' shares span {}", a.physics_steps));
+        }
+        let dt = num(&metrics, last, "charts/discarded_transitions");
+        if dt != Some(a.discarded) {
+            a.problems.push(format!("metrics.csv discarded_transitions {dt:?}, the actors discarded {}", a.discarded));
         }
     } else {
         a.problems.push("metrics.csv has no update".to_owned());

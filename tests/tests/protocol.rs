@@ -53,6 +53,10 @@ fn paper_protocol_updates_on_whole_episodes_and_counts_the_discarded_steps() {
     }
     let audit = Csv::read(&dir.join("batches.csv"));
     assert!(audit.col("len").iter().all(|&l| l == 200.0), "every update trains on the first b = 200");
+    // From outside: what the actor recorded sending, surplus included, is what was trained on.
+    let a = dtppo_tests::audit_run(&dir, 1, 200);
+    assert!(a.clean(), "{:#?}", a.problems);
+    assert_eq!((a.transitions, a.physics_steps), (2000, 24000), "the actor's own counts");
 }
 
 #[test]
@@ -69,6 +73,9 @@ fn exact_batch_protocol_continues_episodes_and_discards_nothing() {
     assert_eq!(m.col("physics_steps").last().copied(), Some(24000.0));
     let episodes: f64 = m.col("charts/episodes").iter().sum();
     assert_eq!(episodes, 20.0, "3000 transitions are 20 episodes of 150");
+    let a = dtppo_tests::audit_run(&dir, 1, 200);
+    assert!(a.clean(), "{:#?}", a.problems);
+    assert_eq!((a.transitions, a.physics_steps), (3000, 24000), "the actor's own counts");
 }
 
 #[test]
