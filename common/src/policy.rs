@@ -113,9 +113,18 @@ impl FlatPolicy {
 
     /// Log-density of each row of `actions` (`[n, act]`) at the matching row of `obs`
     /// (`[n, obs]`) under this policy.
+    ///
+    /// # Panics
+    /// If `obs` and `actions` are not the same whole number of rows (a row would be lost).
     pub fn log_probs(&self, obs: &[f32], actions: &[f32]) -> Vec<f32> {
         let (o, a) = (self.shape.obs_dim, self.shape.act_dim);
-        debug_assert_eq!(obs.len() / o, actions.len() / a);
+        let n = obs.len() / o;
+        assert!(
+            n * o == obs.len() && n * a == actions.len(),
+            "FlatPolicy::log_probs: {} obs and {} action floats are not the same whole number of rows of {o} and {a}",
+            obs.len(),
+            actions.len()
+        );
         let mut mean = [0f32; MAX_ACT];
         obs.chunks_exact(o)
             .zip(actions.chunks_exact(a))
@@ -127,10 +136,15 @@ impl FlatPolicy {
     }
 
     /// Gaussian mean for `obs`, written into `mean[..act_dim]`.
+    ///
+    /// # Panics
+    /// If `obs` does not hold exactly `obs_dim` values (a longer slice would otherwise be
+    /// multiplied into the next layer's weights), or `mean` holds fewer than `act_dim`.
     pub fn mean(&self, obs: &[f32], mean: &mut [f32]) {
         let [h1n, h2n] = HIDDEN;
         let (n_in, n_out) = (self.shape.obs_dim, self.shape.act_dim);
-        debug_assert_eq!(obs.len(), n_in);
+        // A real check: one compare per agent step (docs/benchmarks.md, actor inference).
+        assert_eq!(obs.len(), n_in, "FlatPolicy::mean: the policy takes {n_in} observations");
         let w = &self.weights;
         let l = &self.layout;
         let mut h1 = [0f32; HIDDEN[0]];
@@ -257,6 +271,37 @@ mod tests {
     fn wrong_length_is_refused() {
         let s = PolicyShape { obs_dim: 9, act_dim: 2 };
         assert!(FlatPolicy::new(s, vec![0.0; s.flat_len() - 1]).is_none());
+    }
+
+    fn policy_9_2() -> FlatPolicy {
+        let s = PolicyShape { obs_dim: 9, act_dim: 2 };
+        FlatPolicy::new(s, vec![0.1; s.flat_len()]).expect("length matches")
+    }
+
+    #[test]
+    #[should_panic(expected = "the policy takes 9 observations")]
+    fn mean_refuses_a_longer_observation() {
+        // Ten values for a 9-input policy: the tenth would be multiplied into b1 and w2.
+        policy_9_2().mean(&[0.5; 10], &mut [0.0; MAX_ACT]);
+    }
+
+    #[test]
+    #[should_panic(expected = "the policy takes 9 observations")]
+    fn mean_refuses_a_shorter_observation() {
+        policy_9_2().mean(&[0.5; 8], &mut [0.0; MAX_ACT]);
+    }
+
+    #[test]
+    #[should_panic(expected = "not the same whole number of rows")]
+    fn log_probs_refuses_rows_that_do_not_pair_up() {
+        // Three observation rows, two action rows: one row would be dropped by the zip.
+        let _ = policy_9_2().log_probs(&[0.0; 27], &[0.0; 4]);
+    }
+
+    #[test]
+    #[should_panic(expected = "not the same whole number of rows")]
+    fn log_probs_refuses_a_partial_row() {
+        let _ = policy_9_2().log_probs(&[0.0; 20], &[0.0; 4]);
     }
 
     #[test]

@@ -145,12 +145,30 @@ pub(crate) fn loss_and_grad(
     ws: &mut Workspace,
     parallel: bool,
 ) -> StepStats {
-    debug_assert_eq!(params.len(), l.len);
-    debug_assert_eq!(grad.len(), l.len);
+    // Real checks, not debug ones: the tests run in release, a wrong size would otherwise
+    // mix rows of different transitions, and they cost a few compares per minibatch step.
     let n = mb.old_logp.len();
-    debug_assert!(n > 0);
-    debug_assert_eq!(mb.obs.len(), n * l.obs_dim);
-    debug_assert_eq!(mb.act.len(), n * l.act_dim);
+    assert!(
+        params.len() == l.len && grad.len() == l.len,
+        "loss_and_grad: params {} and grad {} floats, the layout has {}",
+        params.len(),
+        grad.len(),
+        l.len
+    );
+    assert!(
+        n > 0
+            && mb.obs.len() == n * l.obs_dim
+            && mb.act.len() == n * l.act_dim
+            && mb.adv.len() == n
+            && mb.ret.len() == n,
+        "loss_and_grad: a minibatch of {n} rows needs obs {}, act {}, adv and ret {n}; got {}, {}, {}, {}",
+        n * l.obs_dim,
+        n * l.act_dim,
+        mb.obs.len(),
+        mb.act.len(),
+        mb.adv.len(),
+        mb.ret.len()
+    );
     let (g_pol, g_val) = grad.split_at_mut(l.policy_len());
     let (p_pol, p_val) = params.split_at(l.policy_len());
     let value_at = l.value.rebased(l.policy_len());
@@ -450,6 +468,18 @@ mod tests {
         assert!(worst < 6e-7, "worst abs error {worst}");
         assert!(tanh_f32(f32::NAN).is_nan());
         assert_eq!(tanh_f32(100.0), 1.0);
+    }
+
+    #[test]
+    #[should_panic(expected = "a minibatch of 2 rows needs obs 6")]
+    fn loss_and_grad_refuses_rows_that_do_not_pair_up() {
+        // Three observation rows for two of everything else: the old release build
+        // silently trained on the first two observations.
+        let l = Layout::new(3, 1);
+        let params = vec![0.01; l.len];
+        let mut grad = vec![0.0; l.len];
+        let mb = MinibatchRows { obs: &[0.0; 9], act: &[0.0; 2], old_logp: &[0.0; 2], adv: &[1.0; 2], ret: &[0.0; 2] };
+        loss_and_grad(&l, &params, mb, 0.2, 1.0, &mut grad, &mut Workspace::default(), false);
     }
 
     #[test]

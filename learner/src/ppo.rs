@@ -22,6 +22,7 @@
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
+use common::hparams::even_split;
 #[cfg(test)]
 use common::policy::HIDDEN;
 use common::policy::PolicyShape;
@@ -425,7 +426,7 @@ impl Ppo {
         let params = Param::from_tensor(Tensor::from_data(TensorData::new(p, [layout.len]), &device)); // [P]
         let optim = AdamConfig::new().with_epsilon(1e-8).init();
         let shape = PolicyShape { obs_dim: o, act_dim: a };
-        debug_assert_eq!(layout.policy_len(), shape.flat_len());
+        assert_eq!(layout.policy_len(), shape.flat_len(), "the fused layout's policy block should be common::policy's");
         Self {
             cfg,
             shape,
@@ -457,9 +458,18 @@ impl Ppo {
     }
 
     /// V(s) for `n = obs.len() / obs_dim` rows, without an autodiff graph.
+    ///
+    /// # Panics
+    /// If `obs.len()` is not a whole number of rows (a row would be silently dropped).
     pub fn values(&self, obs: &[f32]) -> Vec<f32> {
         let n = obs.len() / self.cfg.obs_dim;
-        debug_assert_eq!(n * self.cfg.obs_dim, obs.len(), "obs is not whole rows");
+        assert_eq!(
+            n * self.cfg.obs_dim,
+            obs.len(),
+            "Ppo::values: {} floats are not whole rows of obs_dim = {}",
+            obs.len(),
+            self.cfg.obs_dim
+        );
         if n == 0 {
             return Vec::new();
         }
@@ -469,8 +479,18 @@ impl Ppo {
     }
 
     /// Policy means for `n` rows (the learner's forward pass, as trained), without autodiff.
+    ///
+    /// # Panics
+    /// If `obs.len()` is not a whole number of rows.
     pub fn policy_means(&self, obs: &[f32]) -> Vec<f32> {
         let n = obs.len() / self.cfg.obs_dim;
+        assert_eq!(
+            n * self.cfg.obs_dim,
+            obs.len(),
+            "Ppo::policy_means: {} floats are not whole rows of obs_dim = {}",
+            obs.len(),
+            self.cfg.obs_dim
+        );
         if n == 0 {
             return Vec::new();
         }
@@ -496,8 +516,7 @@ impl Ppo {
         let adv = normalize_advantages(&batch.advantages);
 
         // Minibatch sizes differ by at most one: the first b % m get one extra row.
-        let (base, extra) = (b / m, b % m);
-        let parallel = base >= PARALLEL_MIN_ROWS;
+        let parallel = b / m >= PARALLEL_MIN_ROWS;
         let mut perm: Vec<usize> = (0..b).collect();
         // One draw from the learner's RNG per update seeds this update's shuffles, so the
         // stream stays aligned whether or not an update stops early.
@@ -516,8 +535,7 @@ impl Ppo {
             // One gather per epoch; minibatches are then contiguous row ranges.
             self.epoch.gather(batch, &adv, &perm, o, a);
             let mut start = 0;
-            for k in 0..m {
-                let n = base + usize::from(k < extra);
+            for n in even_split(b, m) {
                 let rows = self.epoch.rows(start, n, o, a);
                 start += n;
                 let (clip, vf) = (self.cfg.clip_coef, self.cfg.vf_coef);
@@ -532,7 +550,9 @@ impl Ppo {
                 model = self.optim.step(lr, model, grads);
                 read_params(&model, &mut params);
             }
-            debug_assert_eq!(start, b);
+            // Every row of the batch is used once per epoch (tested from outside by
+            // `every_row_is_used_in_every_epoch`); the check costs one compare per epoch.
+            assert_eq!(start, b, "the minibatches of an epoch should cover the batch");
             // A non-finite minibatch loss makes its term's running sum non-finite for good
             // (NaN absorbs, and ±inf can only turn into NaN), so one check per epoch
             // covers every step so far.
@@ -819,13 +839,35 @@ mod tests {
     }
 
     #[test]
-    fn minibatch_split_covers_uneven_batches() {
-        // b = 10, m = 3: sizes 4, 3, 3; update must not panic and must use every row.
-        let mut ppo = Ppo::new(cfg(3, 1, 3, 2));
-        let batch = on_policy_batch(&ppo, 10, 30);
-        let s = ppo.update(&batch);
-        assert!(!s.skipped);
-        assert!(s.policy_loss.is_finite() && s.value_loss > 0.0);
+    fn every_row_is_used_in_every_epoch() {
+        // b = 10 in m = 3 minibatches (sizes 4, 3, 3), one epoch: a NaN return in any one
+        // row must reach a minibatch's value loss and so skip the update. A split that left
+        // a row out of the epoch would let the update through for that row.
+        for (b, m) in [(10, 3), (13, 4), (7, 7)] {
+            for r in 0..b {
+                let mut c = cfg(3, 1, m, 2);
+                c.epochs = 1;
+                let mut ppo = Ppo::new(c.clone());
+                let mut batch = on_policy_batch(&ppo, b, 30);
+                assert!(!Ppo::new(c).update(&batch).skipped, "b {b}, m {m}: clean batch skipped");
+                batch.returns[r] = f32::NAN;
+                assert!(ppo.update(&batch).skipped, "b {b}, m {m}: row {r} was not used in the epoch");
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "not whole rows of obs_dim = 3")]
+    fn values_refuses_a_partial_row() {
+        let ppo = Ppo::new(cfg(3, 1, 1, 2));
+        let _ = ppo.values(&[0.0; 7]);
+    }
+
+    #[test]
+    #[should_panic(expected = "not whole rows of obs_dim = 3")]
+    fn policy_means_refuses_a_partial_row() {
+        let ppo = Ppo::new(cfg(3, 1, 1, 2));
+        let _ = ppo.policy_means(&[0.0; 4]);
     }
 
     #[test]
