@@ -44,21 +44,40 @@ pub fn read_metrics(path: &Path) -> Result<Vec<UpdateEpisodes>, SweepError> {
 }
 
 /// Parses `metrics.csv` text (columns found by their CleanRL names).
+///
+/// Every data row must have as many fields as the header; `physics_steps` must be a finite
+/// number ≥ 0 that never decreases, `charts/episodic_return` a number (`NaN` when no episode
+/// ended in the update, as the learner writes it) and `charts/episodes` a whole number. A row
+/// that breaks any of these is refused with its line number (the header is line 1), the
+/// field and the value, rather than read as NaN (which the curve binning would have put in
+/// its first slice).
 pub fn parse_metrics(text: &str) -> Result<Vec<UpdateEpisodes>, String> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().ok_or("empty file")?.split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).ok_or(format!("no column {name}"));
     let (ip, ir, ie) = (col("physics_steps")?, col("charts/episodic_return")?, col("charts/episodes")?);
-    let mut out = Vec::new();
+    let mut out: Vec<UpdateEpisodes> = Vec::new();
     for (i, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let line_no = i + 2;
         let f: Vec<&str> = line.split(',').collect();
-        let get = |j: usize| f.get(j).copied().ok_or(format!("row {}: too few fields", i + 1));
-        let num = |j: usize| get(j).map(|s| s.trim().parse::<f64>().unwrap_or(f64::NAN));
-        out.push(UpdateEpisodes {
-            physics_steps: num(ip)?,
-            mean_return: num(ir)?,
-            episodes: get(ie)?.trim().parse::<u64>().map_err(|e| format!("row {}: charts/episodes: {e}", i + 1))?,
-        });
+        if f.len() != header.len() {
+            return Err(format!("line {line_no}: {} fields, the header has {}", f.len(), header.len()));
+        }
+        let bad = |j: usize, allowed: &str| format!("line {line_no}: {} = {:?}, expected {allowed}", header[j], f[j]);
+        let physics_steps = f[ip]
+            .trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite() && *x >= 0.0)
+            .ok_or_else(|| bad(ip, "a finite number ≥ 0"))?;
+        if let Some(prev) = out.last()
+            && physics_steps < prev.physics_steps
+        {
+            return Err(bad(ip, &format!("at least the previous row's {}", prev.physics_steps)));
+        }
+        let mean_return = f[ir].trim().parse::<f64>().map_err(|_| bad(ir, "a number (NaN when no episode ended)"))?;
+        let episodes = f[ie].trim().parse::<u64>().map_err(|_| bad(ie, "a whole number ≥ 0"))?;
+        out.push(UpdateEpisodes { physics_steps, mean_return, episodes });
     }
     Ok(out)
 }
@@ -293,6 +312,38 @@ mod tests {
         assert!((f - 0.5).abs() < 1e-12, "{f}");
         assert_eq!(final_return(&rows, 400.0, 0.25), Some(2.0));
         assert_eq!(final_return(&rows[..1], 400.0, 1.0), None);
+    }
+
+    #[test]
+    fn sweep_damaged_metrics_row_is_refused_with_line_field_and_value() {
+        // Each damage, on the third data row (file line 4); a good row before and after.
+        let cases = [
+            ("3,30,3x0,-4,1", "physics_steps = \"3x0\""),
+            ("3,30,,-4,1", "physics_steps = \"\""),
+            ("3,30,NaN,-4,1", "physics_steps = \"NaN\""),
+            ("3,30,-5,-4,1", "physics_steps = \"-5\""),
+            ("3,30,150,-4,1", "at least the previous row's 200"),
+            ("3,30,300,-4.x,1", "charts/episodic_return = \"-4.x\""),
+            ("3,30,300,-4,one", "charts/episodes = \"one\""),
+            ("3,30,300,-4,-1", "charts/episodes = \"-1\""),
+            ("3,30,300,-4", "4 fields, the header has 5"),
+            ("3,30,300,-4,1,7", "6 fields, the header has 5"),
+        ];
+        for (row, want) in cases {
+            let text = METRICS.replace("3,30,300,-4,1", row);
+            let err = parse_metrics(&text).expect_err(row);
+            assert!(err.starts_with("line 4: ") && err.contains(want), "{row}: {err}");
+        }
+        // Through the file reader, the error names the file.
+        let dir = std::env::temp_dir().join(format!("dtppo-aggregate-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join("metrics.csv");
+        std::fs::write(&path, METRICS.replace("3,30,300,-4,1", "3,30,3x0,-4,1")).expect("write");
+        let err = read_metrics(&path).expect_err("damaged").to_string();
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(err.contains(&path.display().to_string()) && err.contains("line 4"), "{err}");
+        // The learner's own NaN for "no episode ended" still reads.
+        assert!(parse_metrics(METRICS).expect("parses")[0].mean_return.is_nan());
     }
 
     #[test]
