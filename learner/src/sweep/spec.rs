@@ -10,8 +10,10 @@ use serde::{Deserialize, Serialize};
 
 use super::SweepError;
 
-/// The b/m ratio of the paper's defaults (2000/50, 4000/100): m follows b unless a spec
-/// gives `minibatch_size` or `batch_to_minibatch`.
+/// The b/m ratio of the paper's defaults (2000/50, 4000/100): m follows b as
+/// `round(b / 40)` unless a spec gives `minibatch_size` or `batch_to_minibatch`. m is a whole
+/// number, so the learner's `round(b/m)` minibatches per epoch are 40 only where 40 divides b
+/// (b = 500: m 13, 38 minibatches; the table in docs/experiments.md, checked by a test).
 pub const DEFAULT_BATCH_TO_MINIBATCH: f64 = 40.0;
 
 /// A sweep: a grid of independent training runs and the figure drawn from them.
@@ -461,6 +463,59 @@ mod tests {
             assert!((c.batch_time_s - want).abs() < 0.05, "{c:?}");
         }
         assert_eq!(p.runs[0].run_id, "t-quick-reacher-dt8-dt-aware-b500-m13-s1");
+    }
+
+    #[test]
+    fn sweep_minibatch_rule_matches_the_docs() {
+        // docs/experiments.md's table of m and minibatches per epoch for the grids' b values
+        // must be what every shipped spec resolves to.
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_owned();
+        let docs = std::fs::read_to_string(root.join("docs/experiments.md")).expect("docs/experiments.md");
+        let (_, table) = docs.split_once("<!-- minibatch-rule table").expect("the minibatch-rule table marker");
+        let mut rows: BTreeMap<usize, (usize, usize, String, bool)> = BTreeMap::new();
+        for line in table.lines().skip(3).map(str::trim).take_while(|l| l.starts_with('|')) {
+            let f: Vec<&str> = line.trim_matches('|').split('|').map(str::trim).collect();
+            let num = |i: usize| f[i].parse::<usize>().unwrap_or_else(|_| panic!("docs row {line:?}: field {i}"));
+            rows.insert(num(0), (num(1), num(2), f[3].to_owned(), false));
+        }
+        assert!(rows.len() >= 5, "docs table rows: {rows:?}");
+        let mut specs = 0;
+        for entry in std::fs::read_dir(root.join("configs/experiments")).expect("configs/experiments") {
+            let path = entry.expect("dir entry").path();
+            if path.extension().is_none_or(|e| e != "toml") {
+                continue;
+            }
+            specs += 1;
+            let mut spec = Spec::load(&path).expect("shipped spec parses");
+            spec.config_dir = root.join(&spec.config_dir);
+            for preset in spec.presets.keys() {
+                let plan = spec.plan(preset).unwrap_or_else(|e| panic!("{}: {preset}: {e}", path.display()));
+                let m_follows_b = plan.grid.minibatch_size.is_none() && plan.grid.batch_to_minibatch.is_none();
+                for c in plan.cells.iter().filter(|c| m_follows_b && c.batch_axis != BatchAxis::Config) {
+                    let at = format!("{} {preset}: b {}", path.display(), c.batch_size);
+                    let row = rows.get_mut(&c.batch_size).unwrap_or_else(|| panic!("{at}: not in the docs table"));
+                    let base = common::hparams::BaseHyperParams {
+                        batch_size: c.batch_size,
+                        minibatch_size: c.minibatch_size,
+                        gamma: 0.99,
+                        gae_lambda: 0.95,
+                    };
+                    let h = common::hparams::scale(&base, 16.0, 16.0, Scheme::Default);
+                    let sizes: Vec<usize> = common::hparams::even_split(h.batch_size, h.num_minibatches).collect();
+                    let (lo, hi) = (sizes.iter().min().copied(), sizes.iter().max().copied());
+                    let span = if lo == hi {
+                        format!("{}", hi.unwrap_or(0))
+                    } else {
+                        format!("{}–{}", lo.unwrap_or(0), hi.unwrap_or(0))
+                    };
+                    assert_eq!((c.minibatch_size, h.num_minibatches, span), (row.0, row.1, row.2.clone()), "{at}");
+                    row.3 = true;
+                }
+            }
+        }
+        assert!(specs >= 4, "found {specs} specs");
+        let unused: Vec<_> = rows.iter().filter(|(_, r)| !r.3).map(|(b, _)| b).collect();
+        assert!(unused.is_empty(), "docs table rows no spec uses: {unused:?}");
     }
 
     #[test]
