@@ -60,8 +60,9 @@ robot-demo: build
 test:
 	$(CARGO) test --release --workspace
 
-## Measure every stage and end to end; writes bench/results.json and docs/benchmarks.md.
-## BENCH_ARGS=--quick for a short pass (no 10 M-step run).
+## Measure every stage and end to end; writes bench/results.json, docs/benchmarks.md and the
+## generated speed blocks of README.md and docs/learner-profile.md. BENCH_ARGS=--quick for a
+## short pass (no 10 M-step run); BENCH_ARGS=--render-only regenerates the documents only.
 BENCH_ARGS ?=
 bench:
 	$(CARGO) build --release --workspace --bins

@@ -1,6 +1,8 @@
 //! Helpers for the cross-process tests: unique run folders, spawning the real binaries,
 //! killing them on drop, and reading a run folder's CSV files.
 
+pub mod bench_report;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};

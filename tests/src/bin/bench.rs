@@ -1,19 +1,24 @@
 //! `dtppo-bench`: measures every stage (environment, inference, rollout transport,
-//! learner update, weight broadcast, end to end) and writes `bench/results.json` and
-//! `docs/benchmarks.md`. Each figure is a median over repetitions with min and max;
-//! nothing here asserts.
+//! learner update, weight broadcast, end to end) and writes `bench/results.json` (with the
+//! commit, CPU model, cores and load average it ran on), then renders `docs/benchmarks.md`
+//! and the generated blocks of `README.md` and `docs/learner-profile.md` from it
+//! (`tests/src/bench_report.rs`). Each figure is a median over repetitions with min and max;
+//! no speed is a pass/fail threshold.
+//!
+//! `dtppo-bench [--quick] [--no-full-run]` measures; `dtppo-bench --render-only` only
+//! regenerates the documents from the committed `bench/results.json`.
 //!
 //! Stage binaries: `env_bench` (actor crate) and `learner_bench` (learner crate) are run
 //! as subprocesses when present; transport and broadcast are measured here across
 //! processes (this binary re-executes itself in a child role).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape};
 use common::wire::{Ipc, Transition};
-use dtppo_tests::arg;
+use dtppo_tests::{arg, bench_report};
 use iceoryx2::prelude::*;
 use learner::checkpoint::write_bytes_atomic;
 use serde_json::{Value, json};
@@ -42,7 +47,19 @@ struct BenchHeader {
     seq: u64,
 }
 
-/// Child role: publish `reps` rollouts of `len` transitions on the bench service.
+/// Observation and action sizes of the Reacher (what the learner copies per transition).
+const OBS_DIM: usize = 9;
+const ACT_DIM: usize = 2;
+
+/// Bytes the learner copies out of one transition into its batch: observation, action,
+/// log-prob, reward (train.rs's assemble; `final_obs` only after a cut-off, not here).
+const COPIED_PER_TRANSITION: usize = (OBS_DIM + ACT_DIM + 2) * std::mem::size_of::<f32>();
+/// Bytes it reads without copying: flags and physics steps.
+const READ_ONLY_PER_TRANSITION: usize = 2 * std::mem::size_of::<u32>();
+
+/// Child role: publish `reps` rollouts of `len` transitions on the bench service. The clock
+/// starts before the loan: loan, write every transition in place as the actor does (the
+/// whole struct), send, notify.
 fn transport_publisher(tag: &str, len: usize, reps: usize) {
     let node = NodeBuilder::new().create::<Ipc>().expect("node");
     let svc = node
@@ -73,14 +90,26 @@ fn transport_publisher(tag: &str, len: usize, reps: usize) {
     let ready_notifier = ready.notifier_builder().create().expect("ready notifier");
     // The parent created its subscriber and listeners before starting this child.
     std::thread::sleep(Duration::from_millis(50));
+    let mut obs = [0f32; common::wire::MAX_OBS];
     for seq in 0..reps {
+        let started = now_ns();
         let mut sample = publisher.loan_slice_uninit(len).expect("loan");
         for (i, slot) in sample.payload_mut().iter_mut().enumerate() {
-            slot.write(Transition { index: i as u64, reward: 1.0, ..Transition::default() });
+            obs[0] = i as f32;
+            let mut t = Transition {
+                index: i as u64,
+                reward: 1.0,
+                log_prob: -1.0,
+                physics_steps: 8,
+                obs,
+                ..Transition::default()
+            };
+            t.action[..ACT_DIM].copy_from_slice(&[0.5, -0.5]);
+            slot.write(t);
         }
         // SAFETY: every element was written above.
         let mut sample = unsafe { sample.assume_init() };
-        *sample.user_header_mut() = BenchHeader { sent_ns: now_ns(), seq: seq as u64 };
+        *sample.user_header_mut() = BenchHeader { sent_ns: started, seq: seq as u64 };
         sample.send().expect("send");
         ready_notifier.notify().expect("notify");
         // One rollout in flight at a time, like synchronous training.
@@ -88,7 +117,7 @@ fn transport_publisher(tag: &str, len: usize, reps: usize) {
     }
 }
 
-/// Transport: actor publish → learner has the transitions in its batch buffer.
+/// Transport: actor loan → learner has the transitions in its batch buffers.
 fn bench_transport(self_exe: &Path, reps: usize) -> Value {
     let mut rows = Vec::new();
     for dt in DTS {
@@ -130,40 +159,56 @@ fn bench_transport(self_exe: &Path, reps: usize) -> Value {
             .spawn()
             .expect("child");
         let mut lat_us = Vec::new();
-        let mut batch_obs: Vec<f32> = Vec::with_capacity(len * 9);
-        let mut batch_act: Vec<f32> = Vec::with_capacity(len * 2);
+        // The learner's batch buffers, as train.rs's assemble fills them.
+        let mut batch_obs: Vec<f32> = Vec::with_capacity(len * OBS_DIM);
+        let mut batch_act: Vec<f32> = Vec::with_capacity(len * ACT_DIM);
         let mut batch_lp: Vec<f32> = Vec::with_capacity(len);
+        let mut rewards: Vec<f32> = Vec::with_capacity(len);
+        let mut ends: Vec<u8> = Vec::with_capacity(len);
+        let mut physics = 0u64;
         let start = Instant::now();
         while lat_us.len() < reps && start.elapsed() < Duration::from_secs(60) {
             let _ = ready_listener.timed_wait(|_| {}, Duration::from_millis(100));
             while let Some(s) = sub.receive().expect("receive") {
-                batch_obs.clear();
-                batch_act.clear();
-                batch_lp.clear();
+                for v in [&mut batch_obs, &mut batch_act, &mut batch_lp, &mut rewards] {
+                    v.clear();
+                }
+                ends.clear();
                 for t in s.payload() {
-                    batch_obs.extend_from_slice(&t.obs[..9]);
-                    batch_act.extend_from_slice(&t.action[..2]);
+                    batch_obs.extend_from_slice(&t.obs[..OBS_DIM]);
+                    batch_act.extend_from_slice(&t.action[..ACT_DIM]);
                     batch_lp.push(t.log_prob);
+                    rewards.push(t.reward);
+                    physics += u64::from(t.physics_steps);
+                    ends.push(u8::from(t.terminated()) | (u8::from(t.truncated()) << 1));
                 }
                 let done = now_ns();
+                // Everything arrived, in order, into the batch.
+                assert!(
+                    batch_lp.len() == len && batch_obs.chunks_exact(OBS_DIM).enumerate().all(|(i, o)| o[0] == i as f32),
+                    "transport: the batch does not hold the {len} transitions sent"
+                );
                 lat_us.push((done.saturating_sub(s.user_header().sent_ns)) as f64 / 1000.0);
                 drop(s);
                 ack_notifier.notify().expect("ack");
             }
         }
+        std::hint::black_box((&rewards, &ends, physics));
         let _ = child.wait();
-        let bytes = (len * std::mem::size_of::<Transition>()) as f64;
-        let mut lat = lat_us.clone();
-        let med = stats(&mut lat);
-        let median_us = med["median"].as_f64().unwrap_or(f64::NAN);
+        let written = (len * std::mem::size_of::<Transition>()) as f64;
+        let copied = (len * COPIED_PER_TRANSITION) as f64;
+        let med = stats(&mut lat_us);
+        let median_s = med["median"].as_f64().unwrap_or(f64::NAN) * 1e-6;
         rows.push(json!({
-            "cycle_time_ms": dt, "transitions": len, "bytes": bytes,
-            "latency_us": med, "bytes_per_s": bytes / (median_us * 1e-6),
+            "cycle_time_ms": dt, "transitions": len, "bytes_written": written, "bytes_copied": copied,
+            "latency_us": med, "written_bytes_per_s": written / median_s, "copied_bytes_per_s": copied / median_s,
         }));
     }
     json!({
-        "what": "one actor's share (b_dt/2 transitions, 2 actors) from loan to the learner's batch buffer: write in place, send, event, receive, one copy of obs/action/log-prob into the batch",
-        "copies_per_transition": "1 (shared memory → batch buffer); burn's TensorData → tensor conversion may add one inside burn",
+        "what": "one actor's share (b_δt/2 transitions, Reacher, 2 actors) from before the loan to the learner's batch buffers: loan, write every transition in place, send, event, receive, copy observation, action, log-prob and reward into the batch",
+        "bytes_written_per_transition": std::mem::size_of::<Transition>(),
+        "bytes_copied_per_transition": COPIED_PER_TRANSITION,
+        "bytes_read_only_per_transition": READ_ONLY_PER_TRANSITION,
         "rows": rows,
     })
 }
@@ -338,6 +383,42 @@ fn stage_binary(bin: &Path, args: &[&str]) -> Value {
     }
 }
 
+/// What one end-to-end run gave: physics steps/s over the run, median update seconds and
+/// median seconds of each phase (collect, assemble, epochs, publish).
+struct E2eFigures {
+    steps_per_s: f64,
+    update_s: f64,
+    phases: [f64; 4],
+}
+
+/// Reads an end-to-end run's figures from its `metrics.csv`; a missing column or a field
+/// that is not a number is an error naming the line and the column.
+fn e2e_figures(text: &str) -> Result<E2eFigures, String> {
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or("metrics.csv is empty")?.split(',').collect();
+    let rows: Vec<Vec<&str>> = lines.filter(|l| !l.trim().is_empty()).map(|l| l.split(',').collect()).collect();
+    let col = |name: &str| -> Result<Vec<f64>, String> {
+        let j = header.iter().position(|h| *h == name).ok_or(format!("metrics.csv has no column {name}"))?;
+        rows.iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let v = r.get(j).copied().unwrap_or("");
+                v.parse::<f64>().map_err(|_| format!("metrics.csv line {}: {name} = {v:?} is not a number", i + 2))
+            })
+            .collect()
+    };
+    let median = |mut v: Vec<f64>| stats(&mut v)["median"].as_f64().unwrap_or(f64::NAN);
+    let (steps, wall) = (col("physics_steps")?, col("wall_s")?);
+    let (Some(p), Some(w)) = (steps.last(), wall.last()) else {
+        return Err("metrics.csv has no update".into());
+    };
+    let mut phases = [0.0; 4];
+    for (k, name) in ["time/collect_s", "time/assemble_s", "time/epochs_s", "time/publish_s"].iter().enumerate() {
+        phases[k] = median(col(name)?);
+    }
+    Ok(E2eFigures { steps_per_s: p / w, update_s: median(col("time/update_s")?), phases })
+}
+
 /// End to end: physics steps/s of real training runs.
 fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
     let reps = if quick { 1 } else { 3 };
@@ -347,6 +428,7 @@ fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
             let mut sps = Vec::new();
             let mut upd = Vec::new();
             let mut phases: [Vec<f64>; 4] = Default::default();
+            let mut failed = 0;
             for r in 0..reps {
                 let run_id = format!("bench-e2e-{}-{dt}-{n}-{r}", std::process::id());
                 let runs_dir = std::env::temp_dir().join(format!("dtppo-bench-{}", std::process::id()));
@@ -359,30 +441,24 @@ fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
                     .stderr(Stdio::null())
                     .output();
                 let dir = runs_dir.join(&run_id);
-                if let (Ok(o), Ok(text)) = (out, std::fs::read_to_string(dir.join("metrics.csv")))
-                    && o.status.success()
-                {
-                    let mut lines = text.lines();
-                    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-                    let col = |name: &str| header.iter().position(|h| *h == name);
-                    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-                    if let (Some(last), Some(ps), Some(ws), Some(us)) =
-                        (rows.last(), col("physics_steps"), col("wall_s"), col("time/update_s"))
-                    {
-                        let p: f64 = last[ps].parse().unwrap_or(f64::NAN);
-                        let w: f64 = last[ws].parse().unwrap_or(f64::NAN);
-                        sps.push(p / w);
-                        let mut u: Vec<f64> = rows.iter().filter_map(|r| r[us].parse().ok()).collect();
-                        upd.push(stats(&mut u)["median"].as_f64().unwrap_or(f64::NAN));
-                        for (k, name) in
-                            ["time/collect_s", "time/assemble_s", "time/epochs_s", "time/publish_s"].iter().enumerate()
-                        {
-                            if let Some(c) = col(name) {
-                                let mut v: Vec<f64> =
-                                    rows.iter().filter_map(|r| r.get(c).and_then(|x| x.parse().ok())).collect();
-                                phases[k].push(stats(&mut v)["median"].as_f64().unwrap_or(f64::NAN));
-                            }
+                let measured = match out {
+                    Ok(o) if o.status.success() => std::fs::read_to_string(dir.join("metrics.csv"))
+                        .map_err(|e| format!("cannot read metrics.csv: {e}"))
+                        .and_then(|text| e2e_figures(&text)),
+                    Ok(o) => Err(format!("learner run exited with {}", o.status)),
+                    Err(e) => Err(format!("cannot start the learner: {e}")),
+                };
+                match measured {
+                    Ok(m) => {
+                        sps.push(m.steps_per_s);
+                        upd.push(m.update_s);
+                        for (k, v) in m.phases.into_iter().enumerate() {
+                            phases[k].push(v);
                         }
+                    }
+                    Err(e) => {
+                        eprintln!("bench: end to end δt {dt} ms, {n} actors, repetition {r}: {e}");
+                        failed += 1;
                     }
                 }
                 let _ = std::fs::remove_dir_all(&dir);
@@ -390,7 +466,7 @@ fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
             let [c, a, e, p] = &mut phases;
             rows.push(json!({
                 "cycle_time_ms": dt, "actors": n, "physics_steps": steps,
-                "physics_steps_per_s": stats(&mut sps), "learner_update_s": stats(&mut upd),
+                "physics_steps_per_s": stats(&mut sps), "learner_update_s": stats(&mut upd), "failed_runs": failed,
                 "cycle_s": {"collect": stats(c), "assemble_values_gae": stats(a), "epochs": stats(e), "publish": stats(p)},
             }));
         }
@@ -428,14 +504,24 @@ fn full_run(bin_dir: &Path, root: &Path) -> Value {
     json!({"what": "Reacher, δt = 16 ms, 2 actors, 10 M physics steps, learning included", "ok": ok, "wall_s": wall})
 }
 
-fn git_hash(root: &Path) -> String {
+fn git(root: &Path, args: &[&str]) -> Option<String> {
     Command::new("git")
         .current_dir(root)
-        .args(["rev-parse", "HEAD"])
+        .args(args)
         .output()
         .ok()
         .filter(|o| o.status.success())
-        .map_or_else(|| "unknown".into(), |o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+}
+
+/// Whether tracked source files differ from the commit (results, docs and README aside,
+/// which the bench itself rewrites).
+fn git_dirty(root: &Path) -> Option<bool> {
+    let status = git(root, &["status", "--porcelain", "--untracked-files=no"])?;
+    Some(status.lines().any(|l| {
+        let path = l.get(3..).unwrap_or("");
+        !(path == "bench/results.json" || path == "README.md" || path.starts_with("docs/"))
+    }))
 }
 
 fn cpu_model() -> String {
@@ -447,7 +533,28 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-fn main() {
+/// The 1-minute load average (how busy the machine was).
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
+}
+
+/// Writes docs/benchmarks.md and the generated blocks of README.md and docs/learner-profile.md
+/// from `results`.
+fn render(root: &Path, results: &Value) -> Result<(), String> {
+    let md = bench_report::benchmarks_md(results);
+    let path = root.join("docs/benchmarks.md");
+    write_bytes_atomic(&path, md.as_bytes()).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    let blocks = [bench_report::readme_block(results), bench_report::learner_profile_block(results)];
+    for (rel, block) in bench_report::SPLICED.iter().zip(blocks) {
+        let path = root.join(rel);
+        let doc = std::fs::read_to_string(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        let new = bench_report::splice(&doc, &block).map_err(|e| format!("{}: {e}", path.display()))?;
+        write_bytes_atomic(&path, new.as_bytes()).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
     if let Some(role) = arg(&args, "--role") {
         let tag = arg(&args, "--tag").expect("--tag");
@@ -460,15 +567,72 @@ fn main() {
             }
             other => panic!("unknown role {other}"),
         }
-        return;
+        return ExitCode::SUCCESS;
+    }
+    const STAGES: [&str; 6] = ["env", "inference", "transport", "learner", "broadcast", "e2e"];
+    let usage = "usage: dtppo-bench [--quick] [--no-full-run] [--render-only] [--stage NAME]...";
+    let mut only: Vec<String> = Vec::new();
+    let mut rest = args[1..].iter();
+    while let Some(a) = rest.next() {
+        match a.as_str() {
+            "--quick" | "--no-full-run" | "--render-only" => {}
+            "--stage" => match rest.next() {
+                Some(name) if STAGES.contains(&name.as_str()) => only.push(name.clone()),
+                other => {
+                    eprintln!("error: --stage takes one of {}, got {other:?}\n{usage}", STAGES.join(", "));
+                    return ExitCode::from(2);
+                }
+            },
+            _ => {
+                eprintln!("error: unknown argument {a}\n{usage}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let root: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repo root").to_owned();
+    let out_json = root.join("bench/results.json");
+    if args.iter().any(|a| a == "--render-only") {
+        // Regenerate the documents from the committed results, measuring nothing.
+        let results = std::fs::read_to_string(&out_json)
+            .map_err(|e| format!("cannot read {}: {e}", out_json.display()))
+            .and_then(|t| serde_json::from_str(&t).map_err(|e| format!("{}: {e}", out_json.display())));
+        return match results.and_then(|r: Value| render(&root, &r)) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        };
     }
     let quick = args.iter().any(|a| a == "--quick");
     let full = !quick && !args.iter().any(|a| a == "--no-full-run");
     let self_exe = std::env::current_exe().expect("own path");
     let bin_dir: PathBuf = self_exe.parent().expect("bin dir").to_owned();
-    let root: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repo root").to_owned();
     let reps = if quick { 20 } else { 100 };
     set_log_level(LogLevel::Error);
+    let git_hash = git(&root, &["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into());
+    let dirty = git_dirty(&root);
+    let load_start = load_average();
+    if !only.is_empty() {
+        // A partial pass for a quick comparison: printed, never written over the results.
+        let mut out = serde_json::Map::new();
+        for name in &only {
+            let v = match name.as_str() {
+                "env" => stage_binary(&bin_dir.join("env_bench"), if quick { &["--quick"] } else { &[] }),
+                "inference" => bench_inference(if quick { 3 } else { 7 }),
+                "transport" => bench_transport(&self_exe, reps),
+                "learner" => stage_binary(&bin_dir.join("learner_bench"), if quick { &["--quick"] } else { &[] }),
+                "broadcast" => bench_broadcast(&self_exe, reps),
+                _ => bench_e2e(&bin_dir, &root, quick),
+            };
+            out.insert(name.clone(), v);
+        }
+        out.insert("git_hash".into(), json!(git_hash));
+        out.insert("git_dirty".into(), json!(dirty));
+        out.insert("load_average_start".into(), json!(load_start));
+        println!("{}", serde_json::to_string_pretty(&Value::Object(out)).expect("json"));
+        return ExitCode::SUCCESS;
+    }
 
     eprintln!("bench: environments");
     let env = stage_binary(&bin_dir.join("env_bench"), if quick { &["--quick"] } else { &[] });
@@ -489,9 +653,12 @@ fn main() {
         json!({"skipped": true})
     };
     let results = json!({
-        "git_hash": git_hash(&root),
+        "git_hash": git_hash,
+        "git_dirty": dirty,
         "cpu_model": cpu_model(),
         "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+        "load_average_start": load_start,
+        "load_average_end": load_average(),
         "quick": quick,
         "env": env,
         "inference": inference,
@@ -501,109 +668,19 @@ fn main() {
         "end_to_end": e2e,
         "full_run": full_run,
     });
-    let out_json = root.join("bench/results.json");
     let _ = std::fs::create_dir_all(root.join("bench"));
-    write_bytes_atomic(&out_json, serde_json::to_string_pretty(&results).expect("json").as_bytes())
-        .expect("bench/results.json should be writable");
-    let md = markdown(&results);
-    let _ = std::fs::create_dir_all(root.join("docs"));
-    write_bytes_atomic(&root.join("docs/benchmarks.md"), md.as_bytes()).expect("docs/benchmarks.md should be writable");
-    println!("{md}");
-}
-
-fn f(v: &Value) -> String {
-    match v.as_f64() {
-        Some(x) if x.abs() >= 100.0 => format!("{x:.0}"),
-        Some(x) => format!("{x:.3}"),
-        None => "–".into(),
+    if let Err(e) = write_bytes_atomic(&out_json, serde_json::to_string_pretty(&results).expect("json").as_bytes()) {
+        eprintln!("error: cannot write {}: {e}", out_json.display());
+        return ExitCode::from(2);
     }
-}
-
-fn spread(v: &Value) -> String {
-    format!("{} ({}–{})", f(&v["median"]), f(&v["min"]), f(&v["max"]))
-}
-
-fn markdown(r: &Value) -> String {
-    let mut s = String::new();
-    s += "# Benchmarks\n\n";
-    s += &format!(
-        "Written by `make bench` (`dtppo-bench`); machine-readable in `bench/results.json`.\n\ngit {} · {} · {} cores · {}\n\nEach figure: median (min–max) over repetitions.\n\n",
-        r["git_hash"].as_str().unwrap_or("?"),
-        r["cpu_model"].as_str().unwrap_or("?"),
-        r["cores"],
-        if r["quick"].as_bool() == Some(true) { "quick preset" } else { "full preset" }
-    );
-    s += "## Environments\n\n```json\n";
-    s += &serde_json::to_string_pretty(&r["env"]).unwrap_or_default();
-    s += "\n```\n\n## Actor inference\n\n";
-    s += &format!(
-        "{}: {} ns per agent step\n\n",
-        r["inference"]["what"].as_str().unwrap_or(""),
-        spread(&r["inference"]["ns_per_step"])
-    );
-    s += "## Rollout transport\n\n";
-    s += &format!(
-        "{}. Copies per transition: {}.\n\n",
-        r["transport"]["what"].as_str().unwrap_or(""),
-        r["transport"]["copies_per_transition"].as_str().unwrap_or("")
-    );
-    s += "| δt (ms) | transitions | bytes | latency µs | MB/s at median |\n|---|---|---|---|---|\n";
-    for row in r["transport"]["rows"].as_array().into_iter().flatten() {
-        s += &format!(
-            "| {} | {} | {} | {} | {:.0} |\n",
-            row["cycle_time_ms"],
-            row["transitions"],
-            row["bytes"],
-            spread(&row["latency_us"]),
-            row["bytes_per_s"].as_f64().unwrap_or(f64::NAN) / 1e6
-        );
-    }
-    s += "\n## Learner\n\n```json\n";
-    s += &serde_json::to_string_pretty(&r["learner"]).unwrap_or_default();
-    s += "\n```\n\n## Weight broadcast\n\n| actors | all switched µs |\n|---|---|\n";
-    for row in r["broadcast"]["rows"].as_array().into_iter().flatten() {
-        s += &format!("| {} | {} |\n", row["actors"], spread(&row["all_switched_us"]));
-    }
-    s += "\n## End to end\n\n| δt (ms) | actors | physics steps | physics steps/s | learner s/update |\n|---|---|---|---|---|\n";
-    for row in r["end_to_end"]["rows"].as_array().into_iter().flatten() {
-        s += &format!(
-            "| {} | {} | {} | {} | {} |\n",
-            row["cycle_time_ms"],
-            row["actors"],
-            row["physics_steps"],
-            spread(&row["physics_steps_per_s"]),
-            spread(&row["learner_update_s"])
-        );
-    }
-    let ms = |v: &Value| v.as_f64().map_or_else(|| "–".to_owned(), |x| format!("{:.2}", x * 1000.0));
-    s += "\n## Where one update cycle goes (end-to-end runs, median milliseconds per update)\n\n";
-    s += "`collect` is the learner waiting for every actor's share (actors stepping physics with the policy in the loop, plus transport); `assemble` copies the shares out of shared memory and runs the value pass and GAE; `epochs` is the 10 PPO epochs; `publish` logs and broadcasts the new weights.\n\n";
-    s += "| δt (ms) | actors | collect | assemble + values + GAE | epochs | publish |\n|---|---|---|---|---|---|\n";
-    for row in r["end_to_end"]["rows"].as_array().into_iter().flatten() {
-        let c = &row["cycle_s"];
-        s += &format!(
-            "| {} | {} | {} | {} | {} | {} |\n",
-            row["cycle_time_ms"],
-            row["actors"],
-            ms(&c["collect"]["median"]),
-            ms(&c["assemble_values_gae"]["median"]),
-            ms(&c["epochs"]["median"]),
-            ms(&c["publish"]["median"])
-        );
-    }
-    s += &format!(
-        "\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}\n",
-        match r["full_run"]["wall_s"].as_f64() {
-            Some(w) => format!("{w:.1} s wall"),
-            None => "not run (quick preset)".into(),
+    match render(&root, &results) {
+        Ok(()) => {
+            println!("{}", bench_report::benchmarks_md(&results));
+            ExitCode::SUCCESS
         }
-    );
-    for notes in ["docs/learner-profile.md", "docs/profile-notes.md"] {
-        if let Ok(text) = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap_or(Path::new(".")).join(notes),
-        ) {
-            s += &format!("\n---\n\n_From `{notes}` (hand-written, not regenerated):_\n\n{text}\n");
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
         }
     }
-    s
 }

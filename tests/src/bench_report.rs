@@ -1,0 +1,408 @@
+//! The reports `dtppo-bench` writes from `bench/results.json`: `docs/benchmarks.md`, the
+//! speed block of `README.md` and the measured block of `docs/learner-profile.md`.
+//!
+//! Every speed figure in those files is rendered here from the results file, so the tests at
+//! the bottom can regenerate them from the committed `bench/results.json` and fail when a
+//! figure was edited by hand, when the results were rewritten without regenerating the
+//! documents, or when a speed figure appears outside a generated block.
+
+use serde_json::Value;
+
+/// First line of a generated block inside a hand-written document.
+pub const BEGIN: &str = "<!-- bench:begin: written by `make bench` from bench/results.json; do not edit -->";
+/// Last line of a generated block.
+pub const END: &str = "<!-- bench:end -->";
+
+/// The documents that hold a generated block, relative to the repository root.
+pub const SPLICED: [&str; 2] = ["README.md", "docs/learner-profile.md"];
+
+/// Formats a number for a table: whole above 100, else three decimals; `–` when absent.
+fn f(v: &Value) -> String {
+    match v.as_f64() {
+        Some(x) if x.abs() >= 100.0 => format!("{x:.0}"),
+        Some(x) => format!("{x:.3}"),
+        None => "–".into(),
+    }
+}
+
+/// A whole number, or `–` when absent (results files from older code lack some fields).
+fn whole(v: &Value) -> String {
+    v.as_f64().map_or_else(|| "–".to_owned(), |x| format!("{x:.0}"))
+}
+
+/// `median (min–max)` of a `{median, min, max}` object.
+fn spread(v: &Value) -> String {
+    format!("{} ({}–{})", f(&v["median"]), f(&v["min"]), f(&v["max"]))
+}
+
+/// Thousands with a `k` (or millions with an `M`), for prose.
+fn kilo(x: Option<f64>) -> String {
+    match x {
+        Some(x) if x >= 1e6 => format!("{:.2}M", x / 1e6),
+        Some(x) if x >= 1e3 => format!("{:.0}k", x / 1e3),
+        Some(x) => format!("{x:.0}"),
+        None => "–".into(),
+    }
+}
+
+/// The machine and code line every report starts with.
+fn provenance(r: &Value) -> String {
+    let commit = r["git_hash"].as_str().map_or("unknown", |c| c.get(..12).unwrap_or(c));
+    let dirty = if r["git_dirty"].as_bool() == Some(true) { " with uncommitted changes" } else { "" };
+    format!(
+        "commit `{}`{dirty} · {} · {} cores · {} · load average {} at the start",
+        commit,
+        r["cpu_model"].as_str().unwrap_or("unknown CPU"),
+        r["cores"],
+        if r["quick"].as_bool() == Some(true) { "quick preset (`--quick`)" } else { "full preset" },
+        r["load_average_start"].as_f64().map_or_else(|| "–".to_owned(), |x| format!("{x:.2}")),
+    )
+}
+
+/// The end-to-end row at (`dt`, `actors`), if measured.
+fn e2e_row(r: &Value, dt: f64, actors: u64) -> Option<&Value> {
+    r["end_to_end"]["rows"]
+        .as_array()?
+        .iter()
+        .find(|row| row["cycle_time_ms"].as_f64() == Some(dt) && row["actors"].as_u64() == Some(actors))
+}
+
+/// The learner row at batch size `b`, if measured.
+fn learner_row(r: &Value, b: u64) -> Option<&Value> {
+    r["learner"].as_array()?.iter().find(|row| row["batch_size"].as_u64() == Some(b))
+}
+
+/// The environment figure for `task` / `actions`, if measured.
+fn env_figure(r: &Value, task: &str, actions: &str) -> Option<f64> {
+    r["env"]["results"].as_array()?.iter().find(|x| x["task"] == task && x["actions"] == actions)?["steps_per_s"]
+        .as_f64()
+}
+
+/// `docs/benchmarks.md`.
+pub fn benchmarks_md(r: &Value) -> String {
+    let mut s = String::new();
+    s += "# Benchmarks\n\n";
+    s += "Written by `make bench` (`dtppo-bench`, tests/src/bin/bench.rs) from `bench/results.json`; do not \
+          edit. A test (`bench_report::tests`) regenerates this page from the committed results file and \
+          fails when the two differ.\n\n";
+    s += &provenance(r);
+    s += "\n\nEach figure: median (min–max) over repetitions.\n\n";
+
+    s += "## Environments (one thread, no learner)\n\n| task | actions | physics steps/s |\n|---|---|---|\n";
+    for x in r["env"]["results"].as_array().into_iter().flatten() {
+        let mut runs: Vec<f64> = x["runs"].as_array().into_iter().flatten().filter_map(Value::as_f64).collect();
+        runs.sort_by(f64::total_cmp);
+        let (lo, hi) = (runs.first().copied(), runs.last().copied());
+        s += &format!(
+            "| {} | {} | {} ({}–{}) |\n",
+            x["task"].as_str().unwrap_or("?"),
+            x["actions"].as_str().unwrap_or("?"),
+            f(&x["steps_per_s"]),
+            lo.map_or("–".into(), |v| format!("{v:.0}")),
+            hi.map_or("–".into(), |v| format!("{v:.0}")),
+        );
+    }
+    s += &format!(
+        "\n{} runs of {} s in all per row.\n\n",
+        r["env"]["results"][0]["runs"].as_array().map_or(0, Vec::len),
+        f(&r["env"]["seconds"])
+    );
+
+    s += "## Actor inference\n\n";
+    s += &format!(
+        "{}: {} ns per agent step.\n\n",
+        r["inference"]["what"].as_str().unwrap_or(""),
+        spread(&r["inference"]["ns_per_step"])
+    );
+
+    let t = &r["transport"];
+    s += "## Rollout transport\n\n";
+    s += &format!("{}.\n\n", t["what"].as_str().unwrap_or(""));
+    s += &format!(
+        "Bytes per transition: {} written in place into shared memory (the whole `Transition`), {} copied \
+         into the batch, {} more read (flags, physics steps).\n\n",
+        whole(&t["bytes_written_per_transition"]),
+        whole(&t["bytes_copied_per_transition"]),
+        whole(&t["bytes_read_only_per_transition"])
+    );
+    s += "| δt (ms) | transitions | written B | copied B | latency µs | written MB/s | copied MB/s |\n\
+          |---|---|---|---|---|---|---|\n";
+    for row in t["rows"].as_array().into_iter().flatten() {
+        let mbs = |k: &str| row[k].as_f64().map_or_else(|| "–".into(), |x| format!("{:.0}", x / 1e6));
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            row["cycle_time_ms"],
+            row["transitions"],
+            whole(&row["bytes_written"]),
+            whole(&row["bytes_copied"]),
+            spread(&row["latency_us"]),
+            mbs("written_bytes_per_s"),
+            mbs("copied_bytes_per_s"),
+        );
+    }
+
+    s += "\n## Learner (`learner_bench`: one PPO update, 10 epochs, random on-policy batch)\n\n";
+    s += "| δt (ms) | b / m | minibatches | update s | sample-epochs/s | values pass ms |\n|---|---|---|---|---|---|\n";
+    for row in r["learner"].as_array().into_iter().flatten() {
+        s += &format!(
+            "| {} | {} / {} | {} | {} ({}–{}) | {} | {:.3} |\n",
+            row["cycle_time_ms"],
+            row["batch_size"],
+            row["minibatch_size"],
+            row["num_minibatches"],
+            f(&row["update_s_median"]),
+            f(&row["update_s_min"]),
+            f(&row["update_s_max"]),
+            f(&row["sample_epochs_per_s"]),
+            row["values_s_median"].as_f64().unwrap_or(f64::NAN) * 1e3,
+        );
+    }
+
+    s += &format!(
+        "\n## Weight broadcast\n\n{}.\n\n| actors | all switched µs |\n|---|---|\n",
+        r["broadcast"]["what"].as_str().unwrap_or("")
+    );
+    for row in r["broadcast"]["rows"].as_array().into_iter().flatten() {
+        s += &format!("| {} | {} |\n", row["actors"], spread(&row["all_switched_us"]));
+    }
+
+    s += &format!("\n## End to end\n\n{}.\n\n", r["end_to_end"]["what"].as_str().unwrap_or(""));
+    s += "| δt (ms) | actors | physics steps | physics steps/s | learner s/update |\n|---|---|---|---|---|\n";
+    for row in r["end_to_end"]["rows"].as_array().into_iter().flatten() {
+        s += &format!(
+            "| {} | {} | {} | {} | {} |\n",
+            row["cycle_time_ms"],
+            row["actors"],
+            row["physics_steps"],
+            spread(&row["physics_steps_per_s"]),
+            spread(&row["learner_update_s"])
+        );
+    }
+    let ms = |v: &Value| v.as_f64().map_or_else(|| "–".to_owned(), |x| format!("{:.2}", x * 1000.0));
+    s += "\n## Where one update cycle goes (end-to-end runs, median milliseconds per update)\n\n";
+    s += "`collect` is the learner waiting for every actor's share (actors stepping physics with the policy \
+          in the loop, plus transport); `assemble` copies the shares out of shared memory and runs the value \
+          pass and GAE; `epochs` is the 10 PPO epochs; `publish` logs and broadcasts the new weights.\n\n";
+    s += "| δt (ms) | actors | collect | assemble + values + GAE | epochs | publish |\n|---|---|---|---|---|---|\n";
+    for row in r["end_to_end"]["rows"].as_array().into_iter().flatten() {
+        let c = &row["cycle_s"];
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} |\n",
+            row["cycle_time_ms"],
+            row["actors"],
+            ms(&c["collect"]["median"]),
+            ms(&c["assemble_values_gae"]["median"]),
+            ms(&c["epochs"]["median"]),
+            ms(&c["publish"]["median"])
+        );
+    }
+    s += &format!("\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}.\n", full_run(r));
+    s += "\nWhere the learner's time goes and what was done about it: [learner-profile.md](learner-profile.md).\n";
+    s
+}
+
+/// The full run's wall time, or why there is none.
+fn full_run(r: &Value) -> String {
+    match (r["full_run"]["wall_s"].as_f64(), r["full_run"]["ok"].as_bool()) {
+        (Some(w), Some(true)) => format!("{w:.1} s wall"),
+        (Some(_), _) => "failed".into(),
+        _ => "not run (quick preset)".into(),
+    }
+}
+
+/// The speed block of `README.md` (between [`BEGIN`] and [`END`]).
+pub fn readme_block(r: &Value) -> String {
+    let sps = |dt: f64| e2e_row(r, dt, 2).and_then(|x| x["physics_steps_per_s"]["median"].as_f64());
+    let upd = |b: u64| learner_row(r, b).and_then(|x| x["update_s_median"].as_f64());
+    let secs = |x: Option<f64>| x.map_or_else(|| "–".to_owned(), |v| format!("{v:.3} s"));
+    let mut s = format!("Speed, from `make bench` ({}):\n\n", provenance(r));
+    s += "| what | median |\n|---|---|\n";
+    s +=
+        &format!("| end to end with learning, Reacher, 2 actors, δt = 16 ms | {} physics steps/s |\n", kilo(sps(16.0)));
+    s += &format!("| the same at δt = 2 ms | {} physics steps/s |\n", kilo(sps(2.0)));
+    s += &format!("| one PPO update, b 2000 / m 50 (δt = 16 ms) | {} |\n", secs(upd(2000)));
+    s += &format!("| one PPO update, b 16000 / m 400 (δt = 2 ms) | {} |\n", secs(upd(16000)));
+    s += &format!(
+        "| Reacher physics alone, one thread, random actions | {} physics steps/s |\n",
+        kilo(env_figure(r, "reacher", "random"))
+    );
+    s += &format!("| full 10 M-step Reacher run, δt = 16 ms, 2 actors | {} |\n", full_run(r));
+    s += "\nEvery stage, with spreads: [docs/benchmarks.md](docs/benchmarks.md).\n";
+    s
+}
+
+/// Sample-epochs/s targets of the learner: (b, target).
+const LEARNER_TARGETS: [(u64, f64); 2] = [(16000, 300_000.0), (2000, 126_000.0)];
+
+/// The measured block of `docs/learner-profile.md`.
+pub fn learner_profile_block(r: &Value) -> String {
+    let mut s = format!("Measured by `make bench` ({}):\n\n", provenance(r));
+    s += "| δt (ms) | b / m | minibatches | update s | sample-epochs/s | `Ppo::values` over the batch, ms |\n\
+          |---|---|---|---|---|---|\n";
+    for row in r["learner"].as_array().into_iter().flatten() {
+        s += &format!(
+            "| {} | {} / {} | {} | {} | {} | {:.2} |\n",
+            row["cycle_time_ms"],
+            row["batch_size"],
+            row["minibatch_size"],
+            row["num_minibatches"],
+            f(&row["update_s_median"]),
+            kilo(row["sample_epochs_per_s"].as_f64()),
+            row["values_s_median"].as_f64().unwrap_or(f64::NAN) * 1e3,
+        );
+    }
+    s += "\n";
+    for (b, target) in LEARNER_TARGETS {
+        let got = learner_row(r, b).and_then(|x| x["sample_epochs_per_s"].as_f64());
+        let verdict = match got {
+            Some(x) if x >= target => "met",
+            Some(_) => "not met",
+            None => "not measured",
+        };
+        s += &format!(
+            "- target ≥ {} sample-epochs/s at b = {b}: {} measured, {verdict}\n",
+            kilo(Some(target)),
+            kilo(got)
+        );
+    }
+    s
+}
+
+/// Replaces the text between [`BEGIN`] and [`END`] in `doc` with `block`.
+pub fn splice(doc: &str, block: &str) -> Result<String, String> {
+    let (head, rest) = doc.split_once(BEGIN).ok_or_else(|| format!("no line {BEGIN:?}"))?;
+    let (_, tail) = rest.split_once(END).ok_or_else(|| format!("no line {END:?} after the begin marker"))?;
+    if tail.contains(BEGIN) {
+        return Err("more than one generated block".into());
+    }
+    Ok(format!("{head}{BEGIN}\n{block}{END}{tail}"))
+}
+
+/// What a document holds outside its generated block (all of it when it has none).
+pub fn outside_blocks(doc: &str) -> String {
+    match doc.split_once(BEGIN).and_then(|(h, rest)| rest.split_once(END).map(|(_, t)| (h, t))) {
+        Some((head, tail)) => format!("{head}{tail}"),
+        None => doc.to_owned(),
+    }
+}
+
+/// Units that mark a speed figure when a digit comes just before them.
+const SPEED_UNITS: [&str; 11] = [
+    "steps/s",
+    "sample-epochs/s",
+    "MB/s",
+    "GB/s",
+    "GFLOP/s",
+    "µs",
+    "ns per",
+    "ms per",
+    "s per update",
+    "s wall",
+    "s for a full",
+];
+
+/// Speed figures in `text`: each unit from [`SPEED_UNITS`] with a digit in one of the two
+/// words before it ("202k physics steps/s", "~0.17 s per update"), as `(line number, line)`.
+pub fn speed_figures(text: &str) -> Vec<(usize, String)> {
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let hit = SPEED_UNITS.iter().any(|unit| {
+            line.match_indices(unit).any(|(at, _)| {
+                line[..at].split_whitespace().rev().take(2).any(|w| w.chars().any(|c| c.is_ascii_digit()))
+            })
+        });
+        if hit {
+            out.push((i + 1, line.to_owned()));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::PathBuf;
+
+    fn root() -> PathBuf {
+        crate::repo_root()
+    }
+
+    fn committed_results() -> Value {
+        let path = root().join("bench/results.json");
+        let text = std::fs::read_to_string(&path).expect("bench/results.json should be committed");
+        serde_json::from_str(&text).expect("bench/results.json should be JSON")
+    }
+
+    fn read(rel: &str) -> String {
+        std::fs::read_to_string(root().join(rel)).unwrap_or_else(|e| panic!("cannot read {rel}: {e}"))
+    }
+
+    #[test]
+    fn bench_docs_agree_with_the_committed_results() {
+        let r = committed_results();
+        assert_eq!(
+            read("docs/benchmarks.md"),
+            benchmarks_md(&r),
+            "docs/benchmarks.md is not what bench/results.json gives: rerun `make bench` (or \
+             `target/release/dtppo-bench --render-only`), never edit its figures by hand"
+        );
+        for (rel, block) in [("README.md", readme_block(&r)), ("docs/learner-profile.md", learner_profile_block(&r))] {
+            let doc = read(rel);
+            let want = splice(&doc, &block).unwrap_or_else(|e| panic!("{rel}: {e}"));
+            assert_eq!(
+                doc, want,
+                "{rel}'s generated block is not what bench/results.json gives: run \
+                 `target/release/dtppo-bench --render-only`, never edit its figures by hand"
+            );
+        }
+    }
+
+    #[test]
+    fn bench_results_record_the_machine_and_the_commit() {
+        let r = committed_results();
+        let commit = r["git_hash"].as_str().unwrap_or("");
+        assert!(commit.len() == 40 && commit.chars().all(|c| c.is_ascii_hexdigit()), "git_hash {commit:?}");
+        assert!(r["cpu_model"].as_str().is_some_and(|s| !s.is_empty() && s != "unknown"), "{}", r["cpu_model"]);
+        assert!(r["cores"].as_u64().is_some_and(|n| n >= 1), "cores {}", r["cores"]);
+        // The results come from this history, not from another branch's code (checked where
+        // git and the history are there; a source tarball has neither).
+        let git = std::process::Command::new("git")
+            .current_dir(root())
+            .args(["merge-base", "--is-ancestor", commit, "HEAD"])
+            .status();
+        if let Ok(status) = git
+            && root().join(".git").exists()
+        {
+            assert!(status.success(), "bench/results.json was made at {commit}, which is not an ancestor of HEAD");
+        }
+    }
+
+    #[test]
+    fn no_speed_figure_outside_a_generated_block() {
+        // docs/benchmarks.md is generated whole; these are the hand-written ones.
+        for rel in ["README.md", "docs/learner-profile.md"] {
+            let found = speed_figures(&outside_blocks(&read(rel)));
+            assert!(found.is_empty(), "{rel}: speed figures no results file backs: {found:#?}");
+        }
+    }
+
+    #[test]
+    fn a_hand_edited_figure_is_caught() {
+        // The checks above on a copy: change one digit of the README block and the
+        // regenerated block differs; put a figure outside the block and the scan finds it.
+        let r = committed_results();
+        let doc = splice(&format!("intro\n{BEGIN}\n{END}\noutro\n"), &readme_block(&r)).expect("markers");
+        let pos = doc.find(" physics steps/s").expect("a figure in the block");
+        let digit = doc[..pos].rfind(|c: char| c.is_ascii_digit()).expect("a digit before the unit");
+        let mut edited = doc.clone().into_bytes();
+        edited[digit] = if edited[digit] == b'9' { b'1' } else { edited[digit] + 1 };
+        let edited = String::from_utf8(edited).expect("ascii digit");
+        assert_ne!(splice(&edited, &readme_block(&r)).expect("markers"), edited);
+        assert_eq!(splice(&doc, &readme_block(&r)).expect("markers"), doc);
+        let loose = format!("{doc}An earlier idle run gave 254k and 83k physics steps/s.\n");
+        assert_eq!(speed_figures(&outside_blocks(&loose)).len(), 1);
+        assert!(speed_figures(&outside_blocks(&doc)).is_empty());
+        assert!(speed_figures("a 10 M-step run took 47 s wall").len() == 1);
+        assert!(speed_figures("we ran 2 actors and 10 epochs").is_empty());
+    }
+}
