@@ -10,7 +10,8 @@ SCHEME  ?= dt-aware
 ARGS    ?=
 BIN     := target/release
 
-.PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo experiment
+.PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo experiment \
+	experiment-status experiment-aggregate slurm-up slurm-down
 
 build:
 	$(CARGO) build --release --bins
@@ -56,7 +57,8 @@ robot-demo: build
 	$(BIN)/actor robot --host 127.0.0.1 --run-dir runs/$$id; rc=$$?; \
 	[ $$rc -eq 0 ] || kill $$lrn 2>/dev/null; wait $$lrn; kill $$emu 2>/dev/null; wait; exit $$rc
 
-## Every test: unit tests beside the code and the cross-process tests in tests/.
+## Every test: unit tests beside the code and the cross-process tests in tests/ (the Slurm
+## tests start a one-node Slurm themselves, installing slurm-wlm and munge with apt-get if missing).
 test:
 	$(CARGO) test --release --workspace
 
@@ -85,8 +87,34 @@ clean:
 ## Paper-reproduction sweep: configs/experiments/$(EXP).toml at PRESET (quick or full), JOBS runs
 ## at a time (default: the number of cores; a run's result does not depend on it); rerunning resumes.
 ## Writes runs/experiments/$(EXP)-$(PRESET)/ (summary.csv, figure.png/svg).
-EXP     ?= fig1
-PRESET  ?= quick
-JOBS    ?= $(shell nproc 2>/dev/null || echo 1)
+## LAUNCHER=slurm submits the grid as one Slurm job array instead (sweep.sbatch in that folder) and
+## watches it; PARTITION, ACCOUNT, QOS and SLURM_ARGS (e.g. "--max-concurrent 64 --sbatch=--constraint=x")
+## pass through. See docs/experiments.md.
+EXP      ?= fig1
+PRESET   ?= quick
+JOBS     ?= $(shell nproc 2>/dev/null || echo 1)
+LAUNCHER ?= local
+PARTITION ?=
+ACCOUNT  ?=
+QOS      ?=
+SLURM_ARGS ?=
+SWEEP_DIR = runs/experiments/$(EXP)-$(PRESET)
 experiment: build
-	$(BIN)/learner sweep --spec configs/experiments/$(EXP).toml --preset $(PRESET) --jobs $(JOBS) $(ARGS)
+	$(BIN)/learner sweep --spec configs/experiments/$(EXP).toml --preset $(PRESET) --launcher $(LAUNCHER) \
+		--jobs $(JOBS) $(if $(PARTITION),--partition $(PARTITION)) $(if $(ACCOUNT),--account $(ACCOUNT)) \
+		$(if $(QOS),--qos $(QOS)) $(if $(filter slurm,$(LAUNCHER)),$(SLURM_ARGS)) $(ARGS)
+
+## Done / running / pending / failed runs of that sweep folder, with an ETA.
+experiment-status: build
+	$(BIN)/learner sweep status $(SWEEP_DIR)
+
+## summary.csv and the figure from whatever runs of that sweep have finished.
+experiment-aggregate: build
+	$(BIN)/learner sweep aggregate $(SWEEP_DIR) $(ARGS)
+
+## A one-node Slurm cluster in runs/slurm-cluster (for trying LAUNCHER=slurm here); then
+## `export SLURM_CONF=$$PWD/runs/slurm-cluster/slurm.conf`.
+slurm-up:
+	scripts/slurm-cluster.sh start runs/slurm-cluster
+slurm-down:
+	scripts/slurm-cluster.sh stop runs/slurm-cluster

@@ -6,6 +6,9 @@
 #   scripts/slurm-cluster.sh stop DIR
 #   scripts/slurm-cluster.sh install                            # apt-get install slurm-wlm munge
 #
+# With DTPPO_SLURM_OWNER_PID=<pid> in the environment, `start` also leaves a watcher that stops
+# the cluster and removes DIR when that process exits (the tests' teardown).
+#
 # Every file (config, state, spool, logs, pid files) lives under DIR, and the cluster name and
 # ports are its own, so several clusters can run side by side (one per test process). munged is
 # shared: started only when no munge daemon answers. Needs root (SlurmUser=root).
@@ -104,6 +107,11 @@ EOF
     export SLURM_CONF=$dir/slurm.conf
     slurmctld -f "$SLURM_CONF"
     slurmd -f "$SLURM_CONF" -N "$host"
+    # With DTPPO_SLURM_OWNER_PID (the tests): stop the cluster and remove DIR once that process is gone.
+    if [ -n "${DTPPO_SLURM_OWNER_PID:-}" ]; then
+        setsid bash -c 'while kill -0 "$1" 2>/dev/null; do sleep 1; done; "$2" stop "$3"; rm -rf "$3"' \
+            _ "$DTPPO_SLURM_OWNER_PID" "$(cd "$(dirname "$0")" && pwd)/$(basename "$0")" "$dir" </dev/null >/dev/null 2>&1 &
+    fi
     for _ in $(seq 150); do
         if sinfo -h -o '%t' 2>/dev/null | grep -qE '^(idle|mix|alloc)'; then
             echo "export SLURM_CONF=$SLURM_CONF"

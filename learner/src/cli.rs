@@ -32,14 +32,52 @@ enum Cmd {
 }
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct SweepArgs {
+    #[command(subcommand)]
+    cmd: Option<SweepCmd>,
+    #[command(flatten)]
+    run: SweepRunArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum SweepCmd {
+    /// Done / running / pending / failed counts of a sweep folder and an ETA (run folders, squeue, sacct).
+    Status {
+        /// The sweep folder (<out>/<name>-<preset>).
+        dir: PathBuf,
+    },
+    /// summary.csv, curves and figures from whatever runs of a sweep folder have finished.
+    Aggregate {
+        /// The sweep folder.
+        dir: PathBuf,
+        /// Count finished runs of other builds.
+        #[arg(long)]
+        allow_mixed_builds: bool,
+    },
+    /// Run job INDEX of a sweep folder's jobs.json (what each Slurm array task of sweep.sbatch runs).
+    Task {
+        /// The sweep folder.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Job index (array task id + DTPPO_INDEX_BASE).
+        #[arg(long)]
+        index: usize,
+    },
+}
+
+#[derive(Debug, Args)]
+struct SweepRunArgs {
     /// Sweep spec (configs/experiments/<name>.toml).
-    #[arg(long)]
-    spec: PathBuf,
+    #[arg(long, required = true)]
+    spec: Option<PathBuf>,
     /// Preset of the spec: quick or full (or any preset the spec defines).
     #[arg(long, default_value = "quick")]
     preset: String,
-    /// Training runs at a time (each also runs its actors).
+    /// Where the runs run: local (child processes here, --jobs at a time) or slurm (one job array).
+    #[arg(long, default_value = "local", value_parser = ["local", "slurm"])]
+    launcher: String,
+    /// Training runs at a time (each also runs its actors) with the local launcher.
     #[arg(long, default_value_t = 1)]
     jobs: usize,
     /// Folder of sweep folders; the sweep writes <out>/<name>-<preset>/.
@@ -51,6 +89,51 @@ struct SweepArgs {
     /// Print the cells and the time estimate; run nothing.
     #[arg(long)]
     dry_run: bool,
+    /// Count finished runs of other builds with this build's (otherwise a rerun refuses to mix them).
+    #[arg(long)]
+    allow_mixed_builds: bool,
+    /// Move finished runs that do not match the spec's flags (or this build) to replaced/ and run them again.
+    #[arg(long)]
+    replace: bool,
+    /// Slurm partition [default: the spec's [slurm] partition, else the cluster's default].
+    #[arg(long)]
+    partition: Option<String>,
+    /// Slurm account.
+    #[arg(long)]
+    account: Option<String>,
+    /// Slurm QoS.
+    #[arg(long)]
+    qos: Option<String>,
+    /// Extra sbatch option, repeatable (`--sbatch=--constraint=avx512`).
+    #[arg(long = "sbatch", value_name = "OPTION", allow_hyphen_values = true)]
+    sbatch: Vec<String>,
+    /// Most array tasks at a time (`--array=…%K`).
+    #[arg(long)]
+    max_concurrent: Option<usize>,
+    /// Cores per array task [default: 1 + actors].
+    #[arg(long)]
+    cpus_per_task: Option<usize>,
+    /// Memory per array task in MiB [default: 1024 + 512 per actor].
+    #[arg(long)]
+    mem_mb: Option<u64>,
+    /// Task time limit = the cost model's longest run × this + 5 min [default: 3].
+    #[arg(long)]
+    time_factor: Option<f64>,
+    /// Tries per run under Slurm before it is reported failed (the first included).
+    #[arg(long, default_value_t = 2)]
+    max_attempts: u32,
+    /// Submit and return instead of watching until the sweep finished.
+    #[arg(long)]
+    no_wait: bool,
+    /// Seconds between looks at Slurm's queue.
+    #[arg(long, default_value_t = 10.0)]
+    poll_s: f64,
+    /// Nodes of the cluster for the cost projection [default: from sinfo].
+    #[arg(long, requires = "cores_per_node")]
+    nodes: Option<usize>,
+    /// Cores per node for the cost projection.
+    #[arg(long, requires = "nodes")]
+    cores_per_node: Option<usize>,
 }
 
 /// Config file and per-field overrides (flag names are the config keys).
@@ -260,15 +343,62 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
             print!("{}", hparams_report(&r, a.json));
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Sweep(a) => {
+        Cmd::Sweep(a) => sweep(a),
+    }
+}
+
+fn sweep(a: SweepArgs) -> anyhow::Result<ExitCode> {
+    use crate::sweep::{launch, schedule, state};
+    match a.cmd {
+        Some(SweepCmd::Status { dir }) => {
+            print!("{}", crate::sweep::status::report(&dir)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(SweepCmd::Aggregate { dir, allow_mixed_builds }) => {
+            let n = crate::sweep::status::aggregate(&dir, allow_mixed_builds)?;
+            eprintln!("{n}");
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(SweepCmd::Task { dir, index }) => {
+            launch::install_stop_handler();
+            match launch::array_task(&dir, index, &launch::STOP)? {
+                launch::JobOutcome::Finished(overall) => eprintln!("done: overall average return {overall}"),
+                launch::JobOutcome::AlreadyDone => eprintln!("already done by this build: nothing to run"),
+                launch::JobOutcome::Claimed(h) => eprintln!("being run by {h}: nothing to run"),
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        None => {
+            let r = a.run;
+            let launcher = if r.launcher == "slurm" {
+                schedule::Launcher::Slurm(launch::slurm::SlurmOptions {
+                    spec: launch::slurm::SlurmSpec {
+                        partition: r.partition,
+                        account: r.account,
+                        qos: r.qos,
+                        sbatch: r.sbatch,
+                        max_concurrent: r.max_concurrent,
+                        mem_mb: r.mem_mb,
+                        time_factor: r.time_factor,
+                    },
+                    cpus_per_task: r.cpus_per_task,
+                    max_attempts: r.max_attempts.max(1),
+                    wait: !r.no_wait,
+                    poll_s: r.poll_s,
+                })
+            } else {
+                schedule::Launcher::Local { jobs: r.jobs }
+            };
             let opts = crate::sweep::SweepOptions {
-                spec: a.spec,
-                preset: a.preset,
-                jobs: a.jobs,
-                out: a.out,
+                spec: r.spec.context("--spec is required")?,
+                preset: r.preset,
+                launcher,
+                out: r.out,
                 learner_bin: std::env::current_exe().context("locating the learner binary")?,
-                actor_bin: a.actor_bin,
-                dry_run: a.dry_run,
+                actor_bin: r.actor_bin,
+                dry_run: r.dry_run,
+                mixing: state::Mixing { allow_mixed_builds: r.allow_mixed_builds, replace: r.replace },
+                cluster: r.nodes.zip(r.cores_per_node),
             };
             let r = crate::sweep::run_sweep(&opts)?;
             Ok(if r.interrupted {

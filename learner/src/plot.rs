@@ -252,6 +252,20 @@ fn group(cells: &[CellSummary], key: impl Fn(&Cell) -> String) -> Vec<(String, V
     out
 }
 
+/// ` (seeds 2–5 of 5)` when a line's cells have fewer finished runs than planned (a
+/// partial sweep); empty when every cell is complete.
+fn seeds_note(g: &[&CellSummary]) -> String {
+    let (lo, hi) = g.iter().fold((usize::MAX, 0), |(lo, hi), c| (lo.min(c.runs), hi.max(c.runs)));
+    let planned = g.iter().map(|c| c.seeds).max().unwrap_or(0);
+    if g.is_empty() || lo >= planned {
+        String::new()
+    } else if lo == hi {
+        format!(" (seeds {lo} of {planned})")
+    } else {
+        format!(" (seeds {lo}–{hi} of {planned})")
+    }
+}
+
 fn sorted(mut pts: Vec<(f64, f64, f64)>) -> Vec<(f64, f64, f64)> {
     pts.sort_by(|a, b| a.0.total_cmp(&b.0));
     pts
@@ -262,7 +276,11 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
     let cells = &s.cells;
     let v = varying(cells);
     let f = &spec.figure;
-    let title = if f.title.is_empty() { spec.name.clone() } else { f.title.clone() };
+    let mut title = if f.title.is_empty() { spec.name.clone() } else { f.title.clone() };
+    let (done, planned): (usize, usize) = cells.iter().fold((0, 0), |(d, p), c| (d + c.runs, p + c.seeds));
+    if done < planned {
+        title = format!("{title} (partial: {done} of {planned} runs)");
+    }
     let overall = "overall average return".to_owned();
     match f.kind {
         FigureKind::Curves => Figure {
@@ -273,7 +291,7 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
             series: cells
                 .iter()
                 .map(|c| Series {
-                    label: label(&c.cell, v),
+                    label: label(&c.cell, v) + &seeds_note(&[c]),
                     points: c.curve.clone(),
                     marks: vec![],
                     colour: dt_colour(&c.cell, v),
@@ -288,7 +306,7 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
             series: group(cells, |c| label(c, [v[0], false, v[2], v[3], v[4]]))
                 .into_iter()
                 .map(|(label, g)| Series {
-                    label,
+                    label: label + &seeds_note(&g),
                     points: sorted(g.iter().map(|c| (c.cell.cycle_time_ms, c.mean, c.se)).collect()),
                     marks: vec![],
                     colour: None,
@@ -316,7 +334,7 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
                         None => tuned.push((c.cell.cycle_time_ms, c.mean, c.se)),
                     }
                 }
-                let dl = default_b.map_or("default b, m".to_owned(), |b| format!("default b = {b}"));
+                let dl = default_b.map_or("default b, m".to_owned(), |b| format!("default b = {b}")) + &seeds_note(&g);
                 series.push(Series {
                     label: format!("{prefix}{dl}"),
                     points: sorted(def),
@@ -324,7 +342,7 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
                     colour: None,
                 });
                 series.push(Series {
-                    label: format!("{prefix}tuned b, m (best per δt)"),
+                    label: format!("{prefix}tuned b, m (best per δt){}", seeds_note(&g)),
                     points: sorted(tuned),
                     marks: vec![],
                     colour: None,
@@ -345,7 +363,7 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
                         points.iter().filter(|p| (p.0 - t).abs() <= 0.02 * t).map(|p| (p.0, p.1)).collect()
                     });
                     let colour = dt_colour(&g[0].cell, v);
-                    Series { label, points, marks, colour }
+                    Series { label: label + &seeds_note(&g), points, marks, colour }
                 })
                 .collect(),
         },
@@ -447,5 +465,24 @@ mod tests {
         assert_eq!((f.series[0].colour, f.series[1].colour), (Some(2), Some(4)));
         // Each δt's batch time is δt·b_δt: the same T on both lines.
         assert_eq!(f.series[1].points.iter().map(|p| p.0).collect::<Vec<_>>(), vec![8.0, 32.0]);
+    }
+
+    #[test]
+    fn partial_figure_says_how_many_seeds_each_line_has() {
+        let s = spec(
+            "vs-batch-time",
+            "",
+            "cycle_time_ms = [8.0, 32.0]\nscheme = [\"dt-aware\"]\nbatch_time_s = [32.0, 8.0]",
+        );
+        let mut sum = summary(&s, &[1.0, 2.0, 3.0, 4.0]);
+        let full = figure(&s, &sum);
+        assert!(!full.title.contains("partial") && full.series[0].label == "δt = 8 ms", "{full:?}");
+        // δt 8 ms: one cell with 1 of 2 seeds finished, one with 0; δt 32 ms complete.
+        sum.cells[0].runs = 1;
+        sum.cells[1].runs = 0;
+        let f = figure(&s, &sum);
+        assert_eq!(f.title, "t (partial: 5 of 8 runs)");
+        assert_eq!(f.series[0].label, "δt = 8 ms (seeds 0–1 of 2)");
+        assert_eq!(f.series[1].label, "δt = 32 ms", "a complete line says nothing");
     }
 }

@@ -1,6 +1,7 @@
 //! Cross-process tests: the real `learner` and `actor` binaries over real iceoryx2.
 mod e2e;
 mod learning;
+mod slurm;
 mod sweep;
 mod tasks;
 

@@ -177,3 +177,75 @@ fn sweep_retries_a_failed_run_once_and_goes_on() {
     let summary = Csv::read(&out.join(format!("{name}-tiny")).join("summary.csv"));
     assert_eq!(summary.col("runs"), vec![2.0, 1.0], "{err}");
 }
+
+/// Issue 12 item 7: the `done` marker records the build; a rerun refuses to count a run of
+/// another build or of other flags without being told, and never deletes finished results.
+/// "Another build" is real: a copy of the actor executable with one byte appended (it runs
+/// the same, its digest differs).
+#[test]
+fn sweep_rerun_refuses_mixed_builds_and_keeps_finished_runs() {
+    let s = Scratch::new("sweep-build");
+    let name = s.run_id.replace('.', "-");
+    let spec = s.runs_dir.join("one.toml");
+    let write = |lr: &str| {
+        let text = format!(
+            "name = \"{name}\"\nconfig_dir = \"{}\"\n[figure]\nkind = \"vs-dt\"\n\
+             [grid]\ntask = [\"reacher\"]\ncycle_time_ms = [32.0]\nscheme = [\"default\"]\nbatch_size = [200]\nminibatch_size = [20]\n\
+             [set]\nlearning_rate = {lr}\n[presets.tiny]\nseeds = 1\ntotal_physics_steps = 16000\nactors = 1\n",
+            repo_root().join("configs").display()
+        );
+        std::fs::write(&spec, text).expect("spec should be writable");
+    };
+    write("0.0003");
+    let out = s.runs_dir.join("out");
+    let dir = out.join(format!("{name}-tiny"));
+    let run = dir.join("runs").join(format!("{name}-tiny-reacher-dt32-default-b200-m20-s1"));
+    let go = |actor: &Path, extra: &[&str]| {
+        let mut c = std::process::Command::new(LEARNER);
+        c.current_dir(repo_root())
+            .args(["sweep", "--preset", "tiny", "--jobs", "1", "--actor-bin"])
+            .arg(actor)
+            .arg("--spec")
+            .arg(&spec)
+            .arg("--out")
+            .arg(&out)
+            .args(extra);
+        let o = run_bounded(c, LIMIT);
+        (o.status.success(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let (ok, err) = go(Path::new(ACTOR), &[]);
+    assert!(ok, "{err}");
+    let marker: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("done")).expect("marker")).expect("marker is JSON");
+    let meta = dtppo_tests::meta(&run);
+    assert_eq!(marker["build"]["git_hash"], meta["git_hash"], "the marker names the commit the learner reported");
+    assert!(marker["build"]["digest"].as_str().is_some_and(|d| d.len() == 16), "{marker}");
+    let checkpoint = std::fs::read(run.join("checkpoint.json")).expect("checkpoint");
+
+    // Another build: refused, nothing touched.
+    let other = s.runs_dir.join("actor-copy");
+    let mut bytes = std::fs::read(ACTOR).expect("actor binary");
+    bytes.push(0);
+    std::fs::write(&other, bytes).expect("copy");
+    std::process::Command::new("chmod").arg("+x").arg(&other).status().expect("chmod");
+    let (ok, err) = go(&other, &[]);
+    assert!(!ok && err.contains("another build") && err.contains("--allow-mixed-builds"), "{err}");
+    assert_eq!(std::fs::read(run.join("checkpoint.json")).expect("checkpoint"), checkpoint, "finished run kept");
+    // Told to mix: the run counts as it is.
+    let (ok, err) = go(&other, &["--allow-mixed-builds"]);
+    assert!(ok && err.contains("1 already done"), "{err}");
+    assert_eq!(std::fs::read(run.join("checkpoint.json")).expect("checkpoint"), checkpoint);
+
+    // Changed flags (the spec's learning rate): refused, the finished run is not deleted.
+    write("0.001");
+    let (ok, err) = go(Path::new(ACTOR), &[]);
+    assert!(!ok && err.contains("other flags") && err.contains("--replace"), "{err}");
+    assert_eq!(std::fs::read(run.join("checkpoint.json")).expect("checkpoint"), checkpoint, "finished run kept");
+    // Asked to replace: the old run moves to replaced/ intact and the new one runs.
+    let (ok, err) = go(Path::new(ACTOR), &["--replace"]);
+    assert!(ok, "{err}");
+    let moved = dir.join("replaced").join(format!("{name}-tiny-reacher-dt32-default-b200-m20-s1.1"));
+    assert_eq!(std::fs::read(moved.join("checkpoint.json")).expect("moved checkpoint"), checkpoint);
+    assert!(run.join("done").is_file());
+    assert_ne!(std::fs::read(run.join("checkpoint.json")).expect("checkpoint"), checkpoint, "rerun with the new rate");
+}

@@ -6,12 +6,15 @@
 //! `runs.csv`, `summary.csv`, `curves.csv` and `figure.{png,svg}`.
 
 pub mod aggregate;
+pub mod launch;
 pub mod schedule;
 pub mod spec;
+pub mod state;
+pub mod status;
 
 use std::path::{Path, PathBuf};
 
-pub use schedule::{SweepOptions, run_sweep};
+pub use schedule::{Launcher, SweepOptions, run_sweep};
 
 /// Why a sweep stopped.
 #[derive(Debug, thiserror::Error)]
@@ -60,6 +63,17 @@ pub enum SweepError {
         /// What was wrong.
         message: String,
     },
+    /// A run of the sweep failed.
+    #[error("run {run_id}: {message}")]
+    Job {
+        /// The run.
+        run_id: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// A Slurm command failed or answered something unexpected.
+    #[error("slurm: {0}")]
+    Slurm(String),
     /// Drawing a figure failed.
     #[error("figure {path}: {message}")]
     Plot {
@@ -121,6 +135,23 @@ pub fn jobs_speedup(jobs: usize) -> f64 {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let j = jobs.clamp(1, cores.max(1));
     if j == 1 { 1.0 } else { 0.89 * j as f64 }
+}
+
+/// Wall time of runs lasting `est` seconds on `slots` workers that each take the longest
+/// run left (longest-processing-time first; within 4/3 of the best schedule).
+pub fn makespan_s(est: &[f64], slots: usize) -> f64 {
+    let mut v: Vec<f64> = est.to_vec();
+    v.sort_by(|a, b| b.total_cmp(a));
+    let mut load = std::collections::BinaryHeap::new();
+    for _ in 0..slots.max(1).min(v.len().max(1)) {
+        load.push(std::cmp::Reverse(0u64));
+    }
+    // Milliseconds as integers: the heap needs a total order.
+    for e in v {
+        let std::cmp::Reverse(l) = load.pop().unwrap_or(std::cmp::Reverse(0));
+        load.push(std::cmp::Reverse(l + (e * 1000.0).round() as u64));
+    }
+    load.into_iter().map(|std::cmp::Reverse(l)| l).max().unwrap_or(0) as f64 / 1000.0
 }
 
 /// `1h02m`, `3m05s`, `12s`.

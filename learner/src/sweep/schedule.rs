@@ -1,18 +1,29 @@
-//! Running a sweep's plan: skips finished runs, runs the rest as `learner run` child
-//! processes on up to `jobs` workers, retries a failed run once, reports progress with an
-//! ETA, then aggregates and draws the figure.
+//! Running a sweep's plan: settles what the sweep folder already holds (finished runs of
+//! this build are skipped; other builds or flags are refused unless asked), writes the job
+//! description, hands the rest to a launcher (local `--jobs` or Slurm), then aggregates and
+//! draws the figure from whatever has finished.
 
-use std::collections::VecDeque;
-use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Mutex, mpsc};
-use std::time::{Duration, Instant};
 
 use super::aggregate::{self, Summary};
-use super::spec::{Plan, RunPlan, Spec};
-use super::{DONE_MARKER, SweepError, estimate_s, fmt_duration, jobs_speedup};
+use super::launch::{self, JobFile, local, slurm};
+use super::spec::{Plan, Spec};
+use super::state::{Audit, Build, Mixing, RunState, SweepDir};
+use super::{SweepError, fmt_duration, jobs_speedup, makespan_s};
+
+pub use super::state::run_finished;
+
+/// Which engine runs the jobs.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Launcher {
+    /// `jobs` runs at a time on this machine.
+    Local {
+        /// Runs at a time.
+        jobs: usize,
+    },
+    /// One Slurm job array.
+    Slurm(slurm::SlurmOptions),
+}
 
 /// What to sweep and how.
 #[derive(Debug, Clone)]
@@ -21,16 +32,20 @@ pub struct SweepOptions {
     pub spec: PathBuf,
     /// Preset name (`quick`, `full`, …).
     pub preset: String,
-    /// Runs at a time.
-    pub jobs: usize,
+    /// The engine.
+    pub launcher: Launcher,
     /// Folder of sweep folders (`runs/experiments`).
     pub out: PathBuf,
     /// The `learner` executable that runs each training run.
     pub learner_bin: PathBuf,
-    /// Actor binary handed to each run (`--actor-bin`) [default: the learner's own choice].
+    /// Actor binary handed to each run (`--actor-bin`) [default: `actor` beside the learner].
     pub actor_bin: Option<PathBuf>,
     /// Only print the plan and its time estimate.
     pub dry_run: bool,
+    /// What to do with finished runs of other builds or flags.
+    pub mixing: Mixing,
+    /// Cluster for the projection: (nodes, cores per node) [default: from `sinfo` under Slurm].
+    pub cluster: Option<(usize, usize)>,
 }
 
 /// How a sweep ended.
@@ -44,36 +59,37 @@ pub struct SweepReport {
     pub skipped: usize,
     /// Runs finished by this invocation.
     pub ran: usize,
-    /// Run ids that failed twice.
+    /// Run ids that failed every attempt.
     pub failed: Vec<String>,
     /// A signal stopped the sweep early.
     pub interrupted: bool,
     /// Figure files written.
     pub figures: Vec<PathBuf>,
+    /// Slurm: runs submitted (resubmissions counted) and the array job ids.
+    pub submitted: usize,
+    /// Slurm array job ids submitted.
+    pub arrays: Vec<String>,
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> SweepError {
-    let path = path.to_owned();
-    move |source| SweepError::Io { what, path, source }
+/// The executables a sweep runs: the learner given and the actor beside it unless named.
+pub fn build_of(o: &SweepOptions) -> Result<Build, SweepError> {
+    let actor = o.actor_bin.clone().unwrap_or_else(|| o.learner_bin.with_file_name(format!("actor{}", std::env::consts::EXE_SUFFIX)));
+    Build::of(&o.learner_bin, &actor)
 }
 
-/// The content of a run's `done` marker: its flags, so a changed spec is not mistaken
-/// for a finished run.
-fn marker(run: &RunPlan) -> String {
-    run.args.join("\n") + "\n"
-}
-
-/// Whether `run` finished in `runs_dir` with the flags the plan gives it now.
-pub fn run_finished(runs_dir: &Path, run: &RunPlan) -> bool {
-    let dir = runs_dir.join(&run.run_id);
-    super::is_done(&dir) && std::fs::read_to_string(dir.join(DONE_MARKER)).is_ok_and(|m| m == marker(run))
-}
-
-enum Event {
-    Started,
-    Finished { i: usize, ok: bool, retry: bool, secs: f64, message: String },
+/// The cost model's wall time of `jf`'s jobs on `nodes` × `cores` at `cpus` cores per task
+/// (at most `cap` tasks at a time): a line for the log.
+pub fn projection(est: &[f64], nodes: usize, cores: usize, cpus: usize, cap: Option<usize>) -> String {
+    let per_node = (cores / cpus.max(1)).max(usize::from(cores > 0 && cpus > cores));
+    let slots = (nodes * per_node).min(cap.unwrap_or(usize::MAX)).max(1);
+    let total: f64 = est.iter().sum();
+    format!(
+        "{} runs, {} of run time; on {nodes} node(s) × {cores} cores at {cpus} cores per run ({slots} at a time): ≈ {} wall, {:.0} core-hours",
+        est.len(),
+        fmt_duration(total),
+        fmt_duration(makespan_s(est, slots)),
+        total * cpus as f64 / 3600.0
+    )
 }
 
 /// Runs (or resumes) a sweep, then aggregates and plots.
@@ -81,23 +97,49 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
     let spec = Spec::load(&o.spec)?;
     let plan = spec.plan(&o.preset)?;
     let dir = o.out.join(format!("{}-{}", plan.name, plan.preset));
-    let runs_dir = dir.join("runs");
-    let jobs = o.jobs.max(1);
-    let pending: Vec<usize> = (0..plan.runs.len()).filter(|&i| !run_finished(&runs_dir, &plan.runs[i])).collect();
-    let est: Vec<f64> = plan.runs.iter().map(|r| estimate_s(r.physics_steps, &plan.cells[r.cell].cost)).collect();
+    let sd = SweepDir { dir: dir.clone() };
+    let build = build_of(o)?;
+    let jf = JobFile::new(&plan, &dir, build.clone())?;
+    let states: Vec<RunState> = plan.runs.iter().map(|r| sd.state(r, &build)).collect();
+    let finished = |s: &RunState| matches!(s, RunState::Done { same_build: true, .. })
+        || (o.mixing.allow_mixed_builds && matches!(s, RunState::Done { .. }));
+    let pending: Vec<usize> = (0..plan.runs.len()).filter(|&i| !finished(&states[i])).collect();
+    let est: Vec<f64> = jf.jobs.iter().map(|j| j.estimate_s).collect();
     let est_pending: f64 = pending.iter().map(|&i| est[i]).sum();
+    let how = match &o.launcher {
+        Launcher::Local { jobs } => format!(
+            "estimated {} at --jobs {jobs} ({} at --jobs 1, {} for all runs)",
+            fmt_duration(est_pending / jobs_speedup(*jobs)),
+            fmt_duration(est_pending),
+            fmt_duration(est.iter().sum())
+        ),
+        Launcher::Slurm(_) => format!("{} of run time ({} for all runs)", fmt_duration(est_pending), fmt_duration(est.iter().sum())),
+    };
     eprintln!(
-        "sweep {}-{}: {} cells × seeds = {} runs, {} already done; {} to run, estimated {} at --jobs {jobs} ({} at --jobs 1, {} for all runs)",
+        "sweep {}-{}: {} cells × seeds = {} runs, {} already done; {} to run, {how}",
         plan.name,
         plan.preset,
         plan.cells.len(),
         plan.runs.len(),
         plan.runs.len() - pending.len(),
         pending.len(),
-        fmt_duration(est_pending / jobs_speedup(jobs)),
-        fmt_duration(est_pending),
-        fmt_duration(est.iter().sum())
     );
+    if let Launcher::Slurm(so) = &o.launcher {
+        let so = so.clone().over(spec.slurm.as_ref());
+        let cpus = so.cpus(&jf);
+        let cluster = match o.cluster {
+            Some(c) => Some(vec![c.1; c.0]),
+            None => slurm::cluster_nodes(so.spec.partition.as_deref()).ok(),
+        };
+        match cluster {
+            Some(nodes) if !nodes.is_empty() => {
+                let cores = nodes.iter().copied().max().unwrap_or(1);
+                let left: Vec<f64> = pending.iter().map(|&i| est[i]).collect();
+                eprintln!("cost model, this sweep: {}", projection(&left, nodes.len(), cores, cpus, so.spec.max_concurrent));
+            }
+            _ => eprintln!("cost model: no cluster size (sinfo did not answer; pass --nodes and --cores-per-node)"),
+        }
+    }
     let mut report = SweepReport {
         dir: dir.clone(),
         total: plan.runs.len(),
@@ -106,6 +148,8 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
         failed: Vec::new(),
         interrupted: false,
         figures: Vec::new(),
+        submitted: 0,
+        arrays: Vec::new(),
     };
     if o.dry_run {
         for c in &plan.cells {
@@ -116,92 +160,38 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
         }
         return Ok(report);
     }
-    std::fs::create_dir_all(&runs_dir).map_err(io("create sweep folder", &runs_dir))?;
+    Audit::of(&sd, &plan.runs, &build).settle(&sd, &build, o.mixing)?;
+    let runs_dir = sd.runs();
+    std::fs::create_dir_all(&runs_dir).map_err(super::state::io("create sweep folder", &runs_dir))?;
     write_sweep_json(&dir, &spec, &plan, o)?;
-    // The children see the terminal's SIGINT themselves; this only stops new runs and
-    // forwards SIGTERM. A second handler (tests calling this twice) is not an error.
-    let _ = ctrlc::set_handler(|| STOP.store(true, Ordering::SeqCst));
-
-    let queue: Mutex<VecDeque<(usize, u32)>> = Mutex::new(pending.iter().map(|&i| (i, 1)).collect());
-    let (tx, rx) = mpsc::channel::<Event>();
-    let start = Instant::now();
-    let tty = std::io::stderr().is_terminal();
-    std::thread::scope(|s| {
-        for _ in 0..jobs.min(pending.len()) {
-            let tx = tx.clone();
-            let (queue, plan, runs_dir) = (&queue, &plan, &runs_dir);
-            s.spawn(move || worker(queue, plan, runs_dir, o, &tx));
+    jf.save()?;
+    launch::install_stop_handler();
+    // After settling, every run not finished by this build (or kept by --allow-mixed-builds) is pending.
+    let pending: Vec<usize> = (0..plan.runs.len()).filter(|&i| !finished(&sd.state(&plan.runs[i], &build))).collect();
+    match &o.launcher {
+        Launcher::Local { jobs } => {
+            let r = local::run(&jf, &pending, *jobs, report.skipped);
+            report.ran = r.ran;
+            report.failed = r.failed;
+            report.failed.extend(r.claimed.iter().map(|id| format!("{id} (being run by another process)")));
         }
-        drop(tx);
-        let (mut done_est, mut running) = (0.0, 0usize);
-        let done_before = report.skipped;
-        // Observed seconds per estimated second so far, times the estimate of what is left.
-        let eta = |done_est: f64| {
-            let left = est_pending - done_est;
-            if done_est > 0.0 { start.elapsed().as_secs_f64() * left / done_est } else { left / jobs_speedup(jobs) }
-        };
-        loop {
-            match rx.recv_timeout(Duration::from_secs(1)) {
-                Ok(Event::Started) => running += 1,
-                Ok(Event::Finished { i, ok, retry, secs, message }) => {
-                    running = running.saturating_sub(1);
-                    if !retry {
-                        done_est += est[i];
-                        if ok {
-                            report.ran += 1;
-                        } else {
-                            report.failed.push(plan.runs[i].run_id.clone());
-                        }
-                    }
-                    let status = match (ok, retry) {
-                        (true, _) => "ok".to_owned(),
-                        (false, true) => "FAILED, will retry once".to_owned(),
-                        (false, false) => "FAILED twice, giving up".to_owned(),
-                    };
-                    if tty {
-                        eprint!("\r\x1b[K");
-                    }
-                    eprintln!(
-                        "{}/{} done{}, ETA {}: {} {} in {:.1}s{}",
-                        done_before + report.ran,
-                        plan.runs.len(),
-                        if report.failed.is_empty() {
-                            String::new()
-                        } else {
-                            format!(", {} failed", report.failed.len())
-                        },
-                        fmt_duration(eta(done_est)),
-                        plan.runs[i].run_id,
-                        status,
-                        secs,
-                        message
-                    );
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => break,
-            }
-            if tty && running > 0 {
-                eprint!(
-                    "\r\x1b[K{}/{} done, {running} running, {} elapsed, ETA {}",
-                    done_before + report.ran,
-                    plan.runs.len(),
-                    fmt_duration(start.elapsed().as_secs_f64()),
-                    fmt_duration(eta(done_est))
-                );
-                let _ = std::io::stderr().flush();
+        Launcher::Slurm(so) => {
+            let so = so.clone().over(spec.slurm.as_ref());
+            let r = slurm::run(&jf, &so)?;
+            report.submitted = r.submitted;
+            report.arrays = r.arrays;
+            report.failed = r.failed;
+            report.interrupted |= r.interrupted;
+            let done_now = plan.runs.iter().filter(|r| finished(&sd.state(r, &build))).count();
+            report.ran = done_now.saturating_sub(report.skipped);
+            if !so.wait {
+                eprintln!("submitted; watch with `learner sweep status {}`, aggregate with `learner sweep aggregate {}`", dir.display(), dir.display());
+                return Ok(report);
             }
         }
-        if tty {
-            eprint!("\r\x1b[K");
-        }
-    });
-    report.interrupted = STOP.load(Ordering::SeqCst);
-
-    let summary = aggregate::aggregate(&plan, &runs_dir)?;
-    write_outputs(&dir, &plan, &summary)?;
-    if summary.runs.iter().any(|r| r.finished) {
-        report.figures = crate::plot::sweep_figure(&spec, &summary, &dir.join("figure"))?;
     }
+    report.interrupted |= launch::STOP.load(std::sync::atomic::Ordering::SeqCst);
+    report.figures = aggregate_and_plot(&spec, &plan, &dir)?;
     eprintln!(
         "sweep {}: {} of {} runs done ({} this time), {} failed; summary {}",
         dir.display(),
@@ -217,88 +207,18 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
     Ok(report)
 }
 
-fn worker(
-    queue: &Mutex<VecDeque<(usize, u32)>>,
-    plan: &Plan,
-    runs_dir: &Path,
-    o: &SweepOptions,
-    tx: &mpsc::Sender<Event>,
-) {
-    loop {
-        if STOP.load(Ordering::SeqCst) {
-            return;
-        }
-        let Some((i, attempt)) = queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front() else { return };
-        let _ = tx.send(Event::Started);
-        let t = Instant::now();
-        let result = run_one(&plan.runs[i], runs_dir, o);
-        let secs = t.elapsed().as_secs_f64();
-        let (ok, message) = match result {
-            Ok(overall) => (true, format!(" (overall average return {overall})")),
-            Err(m) => (false, format!(": {m}")),
-        };
-        let retry = !ok && attempt == 1 && !STOP.load(Ordering::SeqCst);
-        if retry {
-            queue.lock().unwrap_or_else(|e| e.into_inner()).push_back((i, 2));
-        }
-        let _ = tx.send(Event::Finished { i, ok, retry, secs, message });
+/// `summary.csv`, `runs.csv`, `curves.csv` and the figure from the finished runs.
+pub fn aggregate_and_plot(spec: &Spec, plan: &Plan, dir: &Path) -> Result<Vec<PathBuf>, SweepError> {
+    let summary = aggregate::aggregate(plan, &dir.join("runs"))?;
+    write_outputs(dir, plan, &summary)?;
+    if summary.runs.iter().any(|r| r.finished) {
+        crate::plot::sweep_figure(spec, &summary, &dir.join("figure"))
+    } else {
+        Ok(Vec::new())
     }
 }
 
-/// Runs one training run from scratch; on success writes the `done` marker and returns
-/// the overall average return as text.
-fn run_one(run: &RunPlan, runs_dir: &Path, o: &SweepOptions) -> Result<String, String> {
-    let dir = runs_dir.join(&run.run_id);
-    // A half-finished run starts again from scratch, leftovers of a killed one removed.
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).map_err(|e| format!("removing {}: {e}", dir.display()))?;
-    }
-    common::wire::remove_run_leftovers(&run.run_id);
-    std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
-    let log_path = dir.join("learner.log");
-    let log = std::fs::File::create(&log_path).map_err(|e| format!("{}: {e}", log_path.display()))?;
-    let log2 = log.try_clone().map_err(|e| format!("{}: {e}", log_path.display()))?;
-    let mut c = Command::new(&o.learner_bin);
-    c.arg("run").args(&run.args).arg("--quiet").arg("--runs-dir").arg(runs_dir).arg("--run-id").arg(&run.run_id);
-    if let Some(a) = &o.actor_bin {
-        c.arg("--actor-bin").arg(a);
-    }
-    let mut child = c
-        .stdin(Stdio::null())
-        .stdout(log)
-        .stderr(log2)
-        .spawn()
-        .map_err(|e| format!("starting {}: {e}", o.learner_bin.display()))?;
-    let mut signalled = false;
-    let status = loop {
-        match child.try_wait() {
-            Ok(Some(s)) => break s,
-            Ok(None) => {}
-            Err(e) => return Err(format!("waiting for the learner: {e}")),
-        }
-        if STOP.load(Ordering::SeqCst) && !signalled {
-            // SIGTERM lets the learner stop its actors and exit cleanly (std has no kill(2) but SIGKILL).
-            let _ = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
-            signalled = true;
-        }
-        // Polling is fine here: one check every 100 ms per job, against runs of seconds to hours.
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    if !status.success() {
-        return Err(format!("learner exited ({status}); see {}", log_path.display()));
-    }
-    if !dir.join("checkpoint.json").is_file() {
-        return Err(format!("learner exited 0 but wrote no checkpoint.json; see {}", log_path.display()));
-    }
-    let overall = aggregate::read_metrics(&dir.join("metrics.csv"))
-        .map(|rows| aggregate::overall_average_return(&rows).map_or("n/a".into(), |v| format!("{v:.3}")))
-        .map_err(|e| e.to_string())?;
-    let tmp = dir.join(format!("{DONE_MARKER}.tmp"));
-    std::fs::write(&tmp, marker(run))
-        .and_then(|()| std::fs::rename(&tmp, dir.join(DONE_MARKER)))
-        .map_err(|e| format!("writing the done marker: {e}"))?;
-    Ok(overall)
-}
+use super::state::io;
 
 fn write_sweep_json(dir: &Path, spec: &Spec, plan: &Plan, o: &SweepOptions) -> Result<(), SweepError> {
     let v = serde_json::json!({
@@ -307,13 +227,13 @@ fn write_sweep_json(dir: &Path, spec: &Spec, plan: &Plan, o: &SweepOptions) -> R
         "git_hash": crate::metrics::BUILD_GIT_HASH,
         "worktree_git_hash": crate::metrics::git_hash(),
         "command": std::env::args().collect::<Vec<_>>(),
-        "jobs": o.jobs,
+        "launcher": format!("{:?}", o.launcher),
         "spec": spec,
         "plan": plan,
     });
     let p = dir.join("sweep.json");
     let bytes = serde_json::to_vec_pretty(&v).map_err(|e| io("serialise", &p)(std::io::Error::other(e)))?;
-    std::fs::write(&p, bytes).map_err(io("write", &p))
+    super::state::write_atomic(&p, &bytes)
 }
 
 fn write_outputs(dir: &Path, plan: &Plan, s: &Summary) -> Result<(), SweepError> {
@@ -322,8 +242,7 @@ fn write_outputs(dir: &Path, plan: &Plan, s: &Summary) -> Result<(), SweepError>
         ("runs.csv", aggregate::runs_csv(plan, s)),
         ("curves.csv", aggregate::curves_csv(s)),
     ] {
-        let p = dir.join(name);
-        std::fs::write(&p, text).map_err(io("write", &p))?;
+        super::state::write_atomic(&dir.join(name), text.as_bytes())?;
     }
     Ok(())
 }

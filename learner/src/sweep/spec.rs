@@ -36,6 +36,10 @@ pub struct Spec {
     pub set: BTreeMap<String, toml::Value>,
     /// Named presets (`[presets.full]`, `[presets.quick]`, …).
     pub presets: BTreeMap<String, Preset>,
+    /// Slurm settings for `--launcher slurm` (partition, account, QoS, extra sbatch
+    /// options, concurrency, memory, time factor); command-line flags override them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slurm: Option<super::launch::slurm::SlurmSpec>,
 }
 
 fn default_config_dir() -> PathBuf {
@@ -175,6 +179,8 @@ pub struct Cell {
     pub batch_time_s: f64,
     /// What the run time depends on (for the estimate).
     pub cost: super::RunCost,
+    /// Actor processes per run (a run needs 1 + actors cores).
+    pub actors: usize,
 }
 
 /// One training run of the sweep.
@@ -420,6 +426,7 @@ impl Spec {
                 minibatch_size: r.hp.minibatch_size,
                 epochs: c.epochs,
             },
+            actors: c.actors,
         };
         Ok((cell, args))
     }
