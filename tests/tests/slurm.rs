@@ -24,6 +24,10 @@ struct Cluster {
     conf: PathBuf,
 }
 
+/// The tests take turns on the cluster (it has cores for one task at a time anyway), so that
+/// counts read from slurmctld's log belong to the test reading them.
+static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("0.0.0.0:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("a free port")
 }
@@ -111,8 +115,8 @@ fn results(run: &Path) -> (Vec<Vec<String>>, Vec<u8>) {
     let rows = std::iter::once(keep.iter().map(|&i| m.header[i].clone()).collect())
         .chain(m.rows.iter().map(|r| keep.iter().map(|&i| r[i].clone()).collect()))
         .collect();
-    let weights =
-        std::fs::read(run.join("checkpoint.json")).unwrap_or_else(|e| panic!("{}: checkpoint.json: {e}", run.display()));
+    let weights = std::fs::read(run.join("checkpoint.json"))
+        .unwrap_or_else(|e| panic!("{}: checkpoint.json: {e}", run.display()));
     (rows, weights)
 }
 
@@ -142,6 +146,7 @@ fn array_jobs(sweep: &Path) -> Vec<String> {
 
 #[test]
 fn slurm_sweep_matches_local_and_resubmits_only_what_is_missing() {
+    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     let _ = cluster();
     let s = Scratch::new("slurm");
     let (spec, name) = spec(&s, "16.0, 32.0", 50_000);
@@ -218,6 +223,7 @@ fn shm_of(id: &str) -> usize {
 
 #[test]
 fn slurm_task_killed_mid_run_is_retried_and_the_sweep_completes() {
+    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
     let _ = cluster();
     let s = Scratch::new("slurm-kill");
     // δt = 2 ms: 250 learner updates, long enough to be caught mid-run.
@@ -238,11 +244,19 @@ fn slurm_task_killed_mid_run_is_retried_and_the_sweep_completes() {
         if rows > 5 {
             break;
         }
-        assert!(start.elapsed() < LIMIT, "victim never started:\n{}", std::fs::read_to_string(&log).unwrap_or_default());
-        assert!(g.0.try_wait().expect("wait").is_none(), "sweep ended early:\n{}", std::fs::read_to_string(&log).unwrap_or_default());
+        assert!(
+            start.elapsed() < LIMIT,
+            "victim never started:\n{}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        assert!(
+            g.0.try_wait().expect("wait").is_none(),
+            "sweep ended early:\n{}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
-    let q = slurm("squeue", &["-h", "-r", "-o", "%A_%a %j %T"]);
+    let q = slurm("squeue", &["-h", "-r", "-o", "%i %j %T"]);
     let task = q
         .lines()
         .find(|l| l.contains(&format!("dtppo-{name}-tiny")) && l.ends_with("RUNNING"))

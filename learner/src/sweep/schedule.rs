@@ -73,7 +73,10 @@ pub struct SweepReport {
 
 /// The executables a sweep runs: the learner given and the actor beside it unless named.
 pub fn build_of(o: &SweepOptions) -> Result<Build, SweepError> {
-    let actor = o.actor_bin.clone().unwrap_or_else(|| o.learner_bin.with_file_name(format!("actor{}", std::env::consts::EXE_SUFFIX)));
+    let actor = o
+        .actor_bin
+        .clone()
+        .unwrap_or_else(|| o.learner_bin.with_file_name(format!("actor{}", std::env::consts::EXE_SUFFIX)));
     Build::of(&o.learner_bin, &actor)
 }
 
@@ -101,8 +104,10 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
     let build = build_of(o)?;
     let jf = JobFile::new(&plan, &dir, build.clone())?;
     let states: Vec<RunState> = plan.runs.iter().map(|r| sd.state(r, &build)).collect();
-    let finished = |s: &RunState| matches!(s, RunState::Done { same_build: true, .. })
-        || (o.mixing.allow_mixed_builds && matches!(s, RunState::Done { .. }));
+    let finished = |s: &RunState| {
+        matches!(s, RunState::Done { same_build: true, .. })
+            || (o.mixing.allow_mixed_builds && matches!(s, RunState::Done { .. }))
+    };
     let pending: Vec<usize> = (0..plan.runs.len()).filter(|&i| !finished(&states[i])).collect();
     let est: Vec<f64> = jf.jobs.iter().map(|j| j.estimate_s).collect();
     let est_pending: f64 = pending.iter().map(|&i| est[i]).sum();
@@ -113,7 +118,9 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
             fmt_duration(est_pending),
             fmt_duration(est.iter().sum())
         ),
-        Launcher::Slurm(_) => format!("{} of run time ({} for all runs)", fmt_duration(est_pending), fmt_duration(est.iter().sum())),
+        Launcher::Slurm(_) => {
+            format!("{} of run time ({} for all runs)", fmt_duration(est_pending), fmt_duration(est.iter().sum()))
+        }
     };
     eprintln!(
         "sweep {}-{}: {} cells × seeds = {} runs, {} already done; {} to run, {how}",
@@ -135,7 +142,10 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
             Some(nodes) if !nodes.is_empty() => {
                 let cores = nodes.iter().copied().max().unwrap_or(1);
                 let left: Vec<f64> = pending.iter().map(|&i| est[i]).collect();
-                eprintln!("cost model, this sweep: {}", projection(&left, nodes.len(), cores, cpus, so.spec.max_concurrent));
+                eprintln!(
+                    "cost model, this sweep: {}",
+                    projection(&left, nodes.len(), cores, cpus, so.spec.max_concurrent)
+                );
             }
             _ => eprintln!("cost model: no cluster size (sinfo did not answer; pass --nodes and --cores-per-node)"),
         }
@@ -185,7 +195,11 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
             let done_now = plan.runs.iter().filter(|r| finished(&sd.state(r, &build))).count();
             report.ran = done_now.saturating_sub(report.skipped);
             if !so.wait {
-                eprintln!("submitted; watch with `learner sweep status {}`, aggregate with `learner sweep aggregate {}`", dir.display(), dir.display());
+                eprintln!(
+                    "submitted; watch with `learner sweep status {}`, aggregate with `learner sweep aggregate {}`",
+                    dir.display(),
+                    dir.display()
+                );
                 return Ok(report);
             }
         }

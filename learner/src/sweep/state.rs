@@ -61,7 +61,12 @@ impl Build {
                 h = buf[..n].iter().fold(h, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3));
             }
         }
-        Ok(Build { git_hash: crate::metrics::BUILD_GIT_HASH.to_owned(), digest: Some(format!("{h:016x}")), learner, actor })
+        Ok(Build {
+            git_hash: crate::metrics::BUILD_GIT_HASH.to_owned(),
+            digest: Some(format!("{h:016x}")),
+            learner,
+            actor,
+        })
     }
 
     /// Short form for messages: `<commit 12>+<digest>`.
@@ -79,9 +84,7 @@ impl Build {
     pub fn same_as(&self, now: &Build) -> bool {
         match (&self.digest, &now.digest) {
             (Some(a), Some(b)) => a == b,
-            _ => {
-                self.git_hash == now.git_hash && !self.git_hash.ends_with("-dirty") && self.git_hash != "unknown"
-            }
+            _ => self.git_hash == now.git_hash && !self.git_hash.ends_with("-dirty") && self.git_hash != "unknown",
         }
     }
 }
@@ -191,8 +194,13 @@ impl SweepDir {
         if let Some(parent) = p.parent() {
             std::fs::create_dir_all(parent).map_err(io("create", parent))?;
         }
-        let mut f =
-            std::fs::OpenOptions::new().create(true).truncate(false).read(true).write(true).open(&p).map_err(io("open claim", &p))?;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&p)
+            .map_err(io("open claim", &p))?;
         // A status reader's brief shared lock must not pass for a holder: retry for a second.
         let mut tries = 0;
         loop {
@@ -380,13 +388,9 @@ mod tests {
     #[test]
     fn sweep_marker_records_build_and_old_markers_still_read() {
         let d = scratch("marker");
-        let b = Build {
-            git_hash: "abc".into(),
-            digest: Some("00ff".into()),
-            learner: "/l".into(),
-            actor: "/a".into(),
-        };
-        let m = Marker { args: vec!["--seed".into(), "1".into()], build: b.clone(), wall_s: 2.5, launcher: "local".into() };
+        let b = Build { git_hash: "abc".into(), digest: Some("00ff".into()), learner: "/l".into(), actor: "/a".into() };
+        let m =
+            Marker { args: vec!["--seed".into(), "1".into()], build: b.clone(), wall_s: 2.5, launcher: "local".into() };
         m.write(&d).expect("write");
         let r = Marker::read(&d).expect("read");
         assert_eq!((r.args, r.build), (m.args.clone(), b.clone()));

@@ -40,8 +40,17 @@ pub fn report(dir: &Path) -> Result<String, SweepError> {
     );
     out += &queue_note;
     let parallel = if c.running > 0 { c.running } else { 1 };
-    let speed = if c.speed.is_finite() { format!("runs took {:.2}× the cost model so far", c.speed) } else { "no run finished yet: the cost model as is".into() };
-    let _ = writeln!(out, "left: {} of estimated run time; ETA {} at {parallel} at a time ({speed})", fmt_duration(c.left_s), fmt_duration(c.eta_s(parallel)));
+    let speed = if c.speed.is_finite() {
+        format!("runs took {:.2}× the cost model so far", c.speed)
+    } else {
+        "no run finished yet: the cost model as is".into()
+    };
+    let _ = writeln!(
+        out,
+        "left: {} of estimated run time; ETA {} at {parallel} at a time ({speed})",
+        fmt_duration(c.left_s),
+        fmt_duration(c.eta_s(parallel))
+    );
     if !subs.is_empty() {
         let ids: Vec<&str> = subs.iter().map(|s| s.job_id.as_str()).collect();
         let _ = writeln!(out, "slurm arrays: {}", ids.join(", "));
@@ -106,6 +115,10 @@ pub fn aggregate(dir: &Path, allow_mixed_builds: bool) -> Result<String, SweepEr
         "aggregated {done} of {} finished runs into {}{}",
         plan.runs.len(),
         dir.join("summary.csv").display(),
-        if figures.is_empty() { " (no figure: nothing finished)".to_owned() } else { format!(", {}", figures[0].display()) }
+        if figures.is_empty() {
+            " (no figure: nothing finished)".to_owned()
+        } else {
+            format!(", {}", figures[0].display())
+        }
     ))
 }

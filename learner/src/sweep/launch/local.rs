@@ -64,7 +64,9 @@ pub fn run(jf: &JobFile, pending: &[usize], jobs: usize, done_before: usize) -> 
                         }
                     }
                     let status = match (&outcome, retry) {
-                        (Ok(JobOutcome::Finished(overall)), _) => format!("ok in {secs:.1}s (overall average return {overall})"),
+                        (Ok(JobOutcome::Finished(overall)), _) => {
+                            format!("ok in {secs:.1}s (overall average return {overall})")
+                        }
                         (Ok(JobOutcome::AlreadyDone), _) => "already done".to_owned(),
                         (Ok(JobOutcome::Claimed(h)), _) => format!("skipped: being run by {h}"),
                         (Err(m), true) => format!("FAILED, will retry once in {secs:.1}s: {m}"),
@@ -76,7 +78,11 @@ pub fn run(jf: &JobFile, pending: &[usize], jobs: usize, done_before: usize) -> 
                     eprintln!(
                         "{}/{total} done{}, ETA {}: {id} {status}",
                         done_before + report.ran,
-                        if report.failed.is_empty() { String::new() } else { format!(", {} failed", report.failed.len()) },
+                        if report.failed.is_empty() {
+                            String::new()
+                        } else {
+                            format!(", {} failed", report.failed.len())
+                        },
                         fmt_duration(eta(done_est)),
                     );
                 }

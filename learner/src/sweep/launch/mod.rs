@@ -87,7 +87,8 @@ impl JobFile {
     pub fn load(dir: &Path) -> Result<JobFile, SweepError> {
         let p = dir.join(JOB_FILE);
         let text = std::fs::read_to_string(&p).map_err(io("read job description", &p))?;
-        serde_json::from_str(&text).map_err(|e| SweepError::Spec { origin: p.display().to_string(), message: e.to_string() })
+        serde_json::from_str(&text)
+            .map_err(|e| SweepError::Spec { origin: p.display().to_string(), message: e.to_string() })
     }
 
     /// Writes `<sweep dir>/jobs.json` atomically.
@@ -127,11 +128,7 @@ pub fn clean_node_debris(jf: &JobFile) -> usize {
     let sd = jf.dir();
     let names: Vec<String> = ["/dev/shm".to_owned()]
         .into_iter()
-        .chain(
-            ["", "nodes", "services"]
-                .iter()
-                .map(|s| Path::new(&iceoryx_root()).join(s).display().to_string()),
-        )
+        .chain(["", "nodes", "services"].iter().map(|s| Path::new(&iceoryx_root()).join(s).display().to_string()))
         .filter_map(|d| std::fs::read_dir(d).ok())
         .flat_map(|rd| rd.flatten().map(|e| e.file_name().to_string_lossy().into_owned()))
         .filter(|n| n.starts_with("dtppo_"))
@@ -265,7 +262,13 @@ pub fn array_task(dir: &Path, index: usize, stop: &AtomicBool) -> Result<JobOutc
     let now = Build::of(&me, &jf.build.actor)?;
     if now.digest != jf.build.digest || now.learner != jf.build.learner {
         return Err(fail(
-            format!("this task runs {} ({}), the sweep was submitted by {} ({})", now.learner.display(), now.short(), jf.build.learner.display(), jf.build.short()),
+            format!(
+                "this task runs {} ({}), the sweep was submitted by {} ({})",
+                now.learner.display(),
+                now.short(),
+                jf.build.learner.display(),
+                jf.build.short()
+            ),
             "the submitting build: the executables changed since submission; rebuild that commit or rerun the sweep (it resubmits with the new build)",
         ));
     }
@@ -277,5 +280,6 @@ pub fn array_task(dir: &Path, index: usize, stop: &AtomicBool) -> Result<JobOutc
     let task = std::env::var("SLURM_ARRAY_TASK_ID").unwrap_or_default();
     let launcher = format!("slurm {job}_{task}");
     eprintln!("{launcher}: run {} ({})", jf.jobs[index].run_id, jf.build.short());
-    run_job(&jf, index, &launcher, stop).map_err(|message| SweepError::Job { run_id: jf.jobs[index].run_id.clone(), message })
+    run_job(&jf, index, &launcher, stop)
+        .map_err(|message| SweepError::Job { run_id: jf.jobs[index].run_id.clone(), message })
 }

@@ -124,7 +124,11 @@ pub fn job_name(jf: &JobFile) -> String {
 pub fn script(jf: &JobFile, o: &SlurmOptions, array: &str, time_min: u64) -> String {
     let d = &jf.sweep_dir;
     let mut s = String::from("#!/bin/bash\n");
-    let _ = writeln!(s, "# dtppo sweep {}: one array task per run of jobs.json (task id + DTPPO_INDEX_BASE = job index).", d.display());
+    let _ = writeln!(
+        s,
+        "# dtppo sweep {}: one array task per run of jobs.json (task id + DTPPO_INDEX_BASE = job index).",
+        d.display()
+    );
     s += "# Written by `learner sweep --launcher slurm`, which submits it; you may edit it and `sbatch` it by hand.\n";
     s += "# A task runs `learner sweep task`: it checks it is the submitting build, claims the run (claims/),\n";
     s += "# runs it into runs/<run id>/ (learner.log there) and writes the done marker.\n";
@@ -162,7 +166,9 @@ pub fn script(jf: &JobFile, o: &SlurmOptions, array: &str, time_min: u64) -> Str
 
 fn slurm_cmd(prog: &str, args: &[String]) -> Result<String, SweepError> {
     let out = Command::new(prog).args(args).output().map_err(|e| {
-        SweepError::Slurm(format!("running `{prog}`: {e} (is Slurm installed and on PATH? see scripts/slurm-cluster.sh)"))
+        SweepError::Slurm(format!(
+            "running `{prog}`: {e} (is Slurm installed and on PATH? see scripts/slurm-cluster.sh)"
+        ))
     })?;
     if !out.status.success() {
         return Err(SweepError::Slurm(format!(
@@ -197,7 +203,11 @@ pub fn submitted(d: &Path) -> Vec<Submitted> {
         .skip(1)
         .filter_map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            Some(Submitted { job_id: f.first()?.to_string(), base: f.get(1)?.parse().ok()?, indices: f.get(2)?.replace(' ', ",") })
+            Some(Submitted {
+                job_id: f.first()?.to_string(),
+                base: f.get(1)?.parse().ok()?,
+                indices: f.get(2)?.replace(' ', ","),
+            })
         })
         .collect()
 }
@@ -206,7 +216,9 @@ fn max_array_size() -> usize {
     slurm_cmd("scontrol", &["show".into(), "config".into()])
         .ok()
         .and_then(|t| {
-            t.lines().find(|l| l.trim_start().starts_with("MaxArraySize")).and_then(|l| l.split('=').nth(1)?.trim().parse().ok())
+            t.lines()
+                .find(|l| l.trim_start().starts_with("MaxArraySize"))
+                .and_then(|l| l.split('=').nth(1)?.trim().parse().ok())
         })
         .unwrap_or(1001)
 }
@@ -223,7 +235,8 @@ pub fn submit(jf: &JobFile, o: &SlurmOptions, indices: &[usize]) -> Result<Vec<S
     // Task ids must stay below MaxArraySize: arrays of at most that many, each with a base.
     let mut rest = indices;
     while !rest.is_empty() {
-        let base = rest[0];
+        // Task id = job index when they all fit (the common case); otherwise a base per array.
+        let base = if rest[rest.len() - 1] < max - 1 { 0 } else { rest[0] };
         let n = rest.iter().take_while(|&&i| i - base < max - 1).count();
         let (chunk, tail) = rest.split_at(n);
         rest = tail;
@@ -252,7 +265,14 @@ pub fn submit(jf: &JobFile, o: &SlurmOptions, indices: &[usize]) -> Result<Vec<S
         let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |t| t.as_secs());
         let _ = writeln!(lines, "{job_id},{base},{},{now}", ranges(chunk).replace(',', " "));
         write_atomic(&csv, lines.as_bytes())?;
-        eprintln!("submitted array job {job_id}: {} runs ({}), {} cores, {} MiB, {} min each", chunk.len(), ranges(chunk), o.cpus(jf), o.mem_mb(jf), time);
+        eprintln!(
+            "submitted array job {job_id}: {} runs ({}), {} cores, {} MiB, {} min each",
+            chunk.len(),
+            ranges(chunk),
+            o.cpus(jf),
+            o.mem_mb(jf),
+            time
+        );
         out.push(Submitted { job_id, base, indices: ranges(chunk) });
     }
     Ok(out)
@@ -266,7 +286,10 @@ pub fn queue(jf: &JobFile) -> Result<BTreeMap<usize, String>, SweepError> {
         return Ok(BTreeMap::new());
     }
     let base: BTreeMap<&str, usize> = subs.iter().map(|s| (s.job_id.as_str(), s.base)).collect();
-    let text = slurm_cmd("squeue", &["-h".into(), "-r".into(), format!("--name={}", job_name(jf)), "-o".into(), "%A|%a|%T".into()])?;
+    let text = slurm_cmd(
+        "squeue",
+        &["-h".into(), "-r".into(), format!("--name={}", job_name(jf)), "-o".into(), "%F|%K|%T".into()],
+    )?;
     let mut out = BTreeMap::new();
     for l in text.lines() {
         let f: Vec<&str> = l.trim().split('|').collect();
@@ -382,9 +405,7 @@ pub fn run(jf: &JobFile, o: &SlurmOptions) -> Result<SlurmReport, SweepError> {
             Err(e) => return Err(e),
         };
         let (c, states) = count(jf, &q);
-        let free = |i: usize| {
-            !q.contains_key(&i) && matches!(states[i], RunState::Unfinished | RunState::Missing)
-        };
+        let free = |i: usize| !q.contains_key(&i) && matches!(states[i], RunState::Unfinished | RunState::Missing);
         let retry: Vec<usize> = (0..jf.jobs.len()).filter(|&i| free(i) && tries[i] < o.max_attempts).collect();
         let given_up: Vec<usize> = (0..jf.jobs.len()).filter(|&i| free(i) && tries[i] >= o.max_attempts).collect();
         let live = !q.is_empty() || c.running > 0;
@@ -425,7 +446,10 @@ pub fn run(jf: &JobFile, o: &SlurmOptions) -> Result<SlurmReport, SweepError> {
         }
         if STOP.load(Ordering::SeqCst) {
             rep.interrupted = true;
-            eprintln!("stopped watching; submitted tasks keep running (`learner sweep status {}`)", jf.sweep_dir.display());
+            eprintln!(
+                "stopped watching; submitted tasks keep running (`learner sweep status {}`)",
+                jf.sweep_dir.display()
+            );
             break;
         }
         // Polling: Slurm has no push notification a client can wait on without its REST API.
@@ -462,8 +486,11 @@ pub fn sacct_states(jf: &JobFile) -> Result<BTreeMap<String, usize>, String> {
     if ids.is_empty() {
         return Ok(BTreeMap::new());
     }
-    let text = slurm_cmd("sacct", &["-n".into(), "-P".into(), "-X".into(), "-j".into(), ids.join(","), "-o".into(), "State".into()])
-        .map_err(|e| e.to_string())?;
+    let text = slurm_cmd(
+        "sacct",
+        &["-n".into(), "-P".into(), "-X".into(), "-j".into(), ids.join(","), "-o".into(), "State".into()],
+    )
+    .map_err(|e| e.to_string())?;
     let mut out = BTreeMap::new();
     for l in text.lines().filter(|l| !l.trim().is_empty()) {
         *out.entry(l.split_whitespace().next().unwrap_or_default().to_owned()).or_insert(0) += 1;
