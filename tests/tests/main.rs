@@ -2,6 +2,7 @@
 mod e2e;
 mod learning;
 mod protocol;
+mod slurm;
 mod sweep;
 mod tasks;
 
