@@ -1,10 +1,13 @@
 //! Robot actor against the UR5 emulator: the real `learner`, `actor robot` and
-//! `ur5-emulator` binaries over real iceoryx2 and real TCP on 127.0.0.1.
+//! `ur5-emulator` binaries over real iceoryx2 and real TCP on 127.0.0.1; and the emulator
+//! against a real UR client, SDU Robotics' ur_rtde from PyPI, in a private network
+//! namespace per test (ur_rtde 1.6.5 connects to the controller's fixed ports).
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use dtppo_tests::{Csv, Guard, Scratch, run_bounded};
@@ -41,6 +44,8 @@ impl Emulator {
             .args(["--host", "127.0.0.1"])
             .args(["--rtde-port", &ports[0].to_string(), "--script-port", &ports[1].to_string()])
             .args(["--dashboard-port", &ports[2].to_string()])
+            // The ports the actor does not use: any free ones, never the controller's own.
+            .args(["--primary-port", "0", "--realtime-port", "0"])
             .args(extra)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
@@ -292,4 +297,123 @@ fn a_robot_actor_is_refused_by_a_learner_of_another_task() {
         err.contains("trains task `reacher` (obs 9, act 2") && err.contains("`ur-reacher-2` (obs 8, act 2"),
         "{err}"
     );
+}
+
+// ---------------------------------------------------------------- ur_rtde acceptance
+
+/// The ur_rtde release the acceptance tests use.
+const UR_RTDE: &str = "ur-rtde==1.6.5";
+
+/// The Python of a virtual environment with ur_rtde, made on first use under `target/`
+/// (CI included). Panics with what to install when it cannot be made: these tests never
+/// skip.
+fn ur_rtde_python() -> PathBuf {
+    static VENV: OnceLock<Mutex<Option<PathBuf>>> = OnceLock::new();
+    let mut slot = VENV.get_or_init(|| Mutex::new(None)).lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some(p) = slot.as_ref() {
+        return p.clone();
+    }
+    let venv = dtppo_tests::repo_root().join("target").join("ur-rtde-venv");
+    let py = venv.join("bin").join("python");
+    let ready = |py: &Path| {
+        Command::new(py)
+            .args([
+                "-c",
+                "import importlib.metadata as m, rtde_receive, rtde_control, rtde_io, dashboard_client; \
+                          assert m.version('ur-rtde') == '1.6.5'",
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !ready(&py) {
+        let out = run_bounded(
+            {
+                let mut c = Command::new("python3");
+                c.args(["-m", "venv", "--clear"]).arg(&venv);
+                c
+            },
+            LIMIT,
+        );
+        assert!(
+            out.status.success(),
+            "cannot create the Python virtual environment {} for the ur_rtde tests (needs python3 with venv): {}",
+            venv.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let out = run_bounded(
+            {
+                let mut c = Command::new(&py);
+                c.args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", UR_RTDE]);
+                c
+            },
+            LIMIT,
+        );
+        assert!(
+            out.status.success() && ready(&py),
+            "cannot install {UR_RTDE} from PyPI into {}: {}{}",
+            venv.display(),
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    *slot = Some(py.clone());
+    py
+}
+
+/// Runs case `case` of `tests/ur_rtde/check.py` against a fresh emulator at `rate_hz`, in
+/// a network namespace of its own (loopback only), and returns its last line.
+fn ur_rtde_case(case: &str, rate_hz: u32) -> String {
+    let py = ur_rtde_python();
+    let script = dtppo_tests::repo_root().join("tests").join("ur_rtde").join("check.py");
+    let mut c = Command::new("unshare");
+    c.args(["--net", "--", "sh", "-c", "ip link set lo up && exec \"$0\" \"$@\""])
+        .arg(&py)
+        .arg(&script)
+        .arg(EMULATOR)
+        .arg(rate_hz.to_string())
+        .arg(case)
+        .stdin(Stdio::null());
+    let start = Instant::now();
+    let out = run_bounded(c, LIMIT);
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "ur_rtde case `{case}` at {rate_hz} Hz failed ({}; a private network namespace needs `unshare --net` and \
+         `ip`, i.e. root as in CI):\n{stdout}\n{stderr}",
+        out.status
+    );
+    let last = stdout.lines().last().unwrap_or_default().to_owned();
+    assert!(last.starts_with(&format!("ok {case} ")), "{stdout}\n{stderr}");
+    eprintln!("ur_rtde {case} at {rate_hz} Hz: {last} (wall {:.2} s)", start.elapsed().as_secs_f64());
+    last
+}
+
+#[test]
+fn ur_rtde_receive_reads_the_arm_at_both_rates() {
+    for rate in [125, 500] {
+        ur_rtde_case("receive", rate);
+    }
+}
+
+#[test]
+fn ur_rtde_io_writes_registers_the_running_program_reads() {
+    for rate in [125, 500] {
+        ur_rtde_case("io", rate);
+    }
+}
+
+#[test]
+fn ur_rtde_dashboard_client_drives_the_controller() {
+    for rate in [125, 500] {
+        ur_rtde_case("dashboard", rate);
+    }
+}
+
+#[test]
+fn ur_rtde_control_uploads_its_script_and_moves_the_arm() {
+    for rate in [125, 500] {
+        ur_rtde_case("control", rate);
+    }
 }

@@ -170,7 +170,19 @@ impl RobotCli {
 
 /// `ur5-emulator`: a UR5 serving RTDE, URScript and dashboard in real time.
 #[derive(Debug, Parser)]
-#[command(name = "ur5-emulator", version, about)]
+#[command(
+    name = "ur5-emulator",
+    version,
+    about = "A UR5 emulator that UR clients (ur_rtde, the dtppo robot actor) accept: RTDE v2, the \
+             dashboard server, and URScript run by its own interpreter, stepped in real time",
+    long_about = "A UR5 emulator that UR clients (ur_rtde, the dtppo robot actor) accept.\n\n\
+                  It serves RTDE (protocol v2), the URScript ports (primary, secondary, real-time) and \
+                  the dashboard server. Programs sent to a URScript port are parsed and run by the \
+                  emulator's own URScript interpreter, one control cycle at a time, on a kinematic arm \
+                  (no dynamics, no force mode). --rate-hz 125 emulates a CB3 (software 3.15), 500 an \
+                  e-Series (software 5.11). Port 0 picks a free port; the first stdout line names the \
+                  bound ports. What is modelled and what is not: docs/robot.md."
+)]
 pub struct EmulatorCli {
     /// Address to listen on.
     #[arg(long, default_value = "127.0.0.1")]
@@ -178,13 +190,19 @@ pub struct EmulatorCli {
     /// RTDE port (0: any free port; the bound ports are printed).
     #[arg(long, default_value_t = 30004)]
     rtde_port: u16,
-    /// URScript port.
+    /// Primary URScript port.
+    #[arg(long, default_value_t = 30001)]
+    primary_port: u16,
+    /// Secondary URScript port.
     #[arg(long, default_value_t = 30002)]
     script_port: u16,
+    /// Real-time URScript port.
+    #[arg(long, default_value_t = 30003)]
+    realtime_port: u16,
     /// Dashboard port.
     #[arg(long, default_value_t = 29999)]
     dashboard_port: u16,
-    /// Controller rate in Hz: 125 (CB3) or 500 (e-Series).
+    /// Controller rate in Hz: 125 (CB3, software 3.15) or 500 (e-Series, software 5.11).
     #[arg(long, default_value_t = 125)]
     rate_hz: u32,
     /// Protective stop when the end-effector is this far outside the task's safety box (m).
@@ -199,6 +217,9 @@ pub struct EmulatorCli {
     /// Seconds before a protective stop may be unlocked.
     #[arg(long, default_value_t = 5.0)]
     unlock_delay_s: f64,
+    /// Folder the dashboard's `load NAME` reads URScript programs from.
+    #[arg(long)]
+    programs_dir: Option<PathBuf>,
 }
 
 /// Parses flags, sets up logging and serves until killed.
@@ -211,12 +232,15 @@ pub fn emulator_main() -> ExitCode {
     let cfg = EmulatorConfig {
         host: cli.host,
         rtde_port: cli.rtde_port,
+        primary_port: cli.primary_port,
         script_port: cli.script_port,
+        realtime_port: cli.realtime_port,
         dashboard_port: cli.dashboard_port,
         rate_hz: cli.rate_hz,
         task_box: Box3 { low: cli.box_low.unwrap_or(SAFETY_BOX.low), high: cli.box_high.unwrap_or(SAFETY_BOX.high) },
         box_margin: cli.box_margin_m,
         unlock_delay: Duration::from_secs_f64(cli.unlock_delay_s.max(0.0)),
+        programs_dir: cli.programs_dir,
         ..EmulatorConfig::default()
     };
     let rate = cfg.rate_hz;
@@ -224,8 +248,8 @@ pub fn emulator_main() -> ExitCode {
         Ok(e) => {
             // One machine-readable line so scripts and tests can find the ports.
             println!(
-                "ur5-emulator rtde={} script={} dashboard={} rate_hz={rate}",
-                e.rtde_addr, e.script_addr, e.dashboard_addr
+                "ur5-emulator rtde={} script={} dashboard={} primary={} realtime={} rate_hz={rate}",
+                e.rtde_addr, e.script_addr, e.dashboard_addr, e.primary_addr, e.realtime_addr
             );
             let _ = std::io::Write::flush(&mut std::io::stdout());
             e.serve_forever();

@@ -1,8 +1,14 @@
 //! UR5 kinematics (standard DH parameters) with nalgebra: forward kinematics of the
-//! end-effector, a two-joint inverse for the shoulder/elbow plane, and the boxes and joint
-//! limits of UR-Reacher-2. nalgebra stays inside the robot module.
+//! end-effector (position, and the full pose as a rotation vector), a two-joint inverse
+//! for the shoulder/elbow plane, a six-joint numerical inverse, pose algebra
+//! (`pose_trans`, `pose_inv`), and the boxes and joint limits of UR-Reacher-2. nalgebra
+//! stays inside the robot module.
 
-use nalgebra::{Matrix4, Vector3};
+use nalgebra::{Matrix3, Matrix4, Matrix6, Rotation3, Vector3, Vector6};
+
+/// A pose `[x, y, z, rx, ry, rz]`: position (m) and rotation vector (axis × angle, rad),
+/// the controller's `p[...]`.
+pub type Pose = [f64; 6];
 
 /// Joint positions of all six joints, radians.
 pub type Joints = [f64; 6];
@@ -78,6 +84,121 @@ pub fn forward(q: &Joints) -> [f64; 3] {
     let t = (0..6).fold(Matrix4::identity(), |t, i| t * dh(i, q[i]));
     let p: Vector3<f64> = t.fixed_view::<3, 1>(0, 3).into();
     [p.x, p.y, p.z]
+}
+
+fn chain(q: &Joints, links: usize) -> Matrix4<f64> {
+    (0..links).fold(Matrix4::identity(), |t, i| t * dh(i, q[i]))
+}
+
+/// The homogeneous transform of a pose.
+pub fn pose_to_matrix(p: &Pose) -> Matrix4<f64> {
+    let r = Rotation3::from_scaled_axis(Vector3::new(p[3], p[4], p[5]));
+    let mut t = Matrix4::identity();
+    t.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
+    t[(0, 3)] = p[0];
+    t[(1, 3)] = p[1];
+    t[(2, 3)] = p[2];
+    t
+}
+
+/// The pose of a homogeneous transform (rotation vector of angle in [0, π]).
+pub fn matrix_to_pose(t: &Matrix4<f64>) -> Pose {
+    let m: Matrix3<f64> = t.fixed_view::<3, 3>(0, 0).into();
+    let r = Rotation3::from_matrix(&m).scaled_axis();
+    [t[(0, 3)], t[(1, 3)], t[(2, 3)], r.x, r.y, r.z]
+}
+
+/// Flange pose (base frame) for joint positions `q`: what the controller reports as the
+/// TCP pose with a zero TCP offset.
+pub fn forward_pose(q: &Joints) -> Pose {
+    matrix_to_pose(&chain(q, 6))
+}
+
+/// Position of the elbow (the origin of joint 3's frame), base frame (m).
+pub fn elbow(q: &Joints) -> [f64; 3] {
+    let t = chain(q, 2);
+    [t[(0, 3)], t[(1, 3)], t[(2, 3)]]
+}
+
+/// `pose_trans(a, b)`: `b` expressed in `a`'s frame, composed onto `a`.
+pub fn pose_trans(a: &Pose, b: &Pose) -> Pose {
+    matrix_to_pose(&(pose_to_matrix(a) * pose_to_matrix(b)))
+}
+
+/// `pose_inv(p)`: the inverse transform.
+pub fn pose_inv(p: &Pose) -> Pose {
+    let t = pose_to_matrix(p);
+    matrix_to_pose(&t.try_inverse().unwrap_or(t))
+}
+
+/// The pose a fraction `s` of the way from `a` to `b`: position on the straight line,
+/// orientation on the shortest rotation between them.
+pub fn interpolate_pose(a: &Pose, b: &Pose, s: f64) -> Pose {
+    let ra = Rotation3::from_scaled_axis(Vector3::new(a[3], a[4], a[5]));
+    let rb = Rotation3::from_scaled_axis(Vector3::new(b[3], b[4], b[5]));
+    let w = (ra.inverse() * rb).scaled_axis() * s;
+    let r = (ra * Rotation3::from_scaled_axis(w)).scaled_axis();
+    [a[0] + (b[0] - a[0]) * s, a[1] + (b[1] - a[1]) * s, a[2] + (b[2] - a[2]) * s, r.x, r.y, r.z]
+}
+
+/// The 6-vector from pose `a` to pose `b` in the base frame: position difference and the
+/// rotation vector of `R_b · R_aᵀ`.
+pub fn pose_error(a: &Pose, b: &Pose) -> Vector6<f64> {
+    let ra = Rotation3::from_scaled_axis(Vector3::new(a[3], a[4], a[5]));
+    let rb = Rotation3::from_scaled_axis(Vector3::new(b[3], b[4], b[5]));
+    let w = (rb * ra.inverse()).scaled_axis();
+    Vector6::new(b[0] - a[0], b[1] - a[1], b[2] - a[2], w.x, w.y, w.z)
+}
+
+/// The geometric Jacobian (linear over angular velocity, base frame) at `q`, by central
+/// differences of [`forward_pose`].
+pub fn jacobian(q: &Joints) -> Matrix6<f64> {
+    let mut jac = Matrix6::zeros();
+    let h = 1e-6;
+    for j in 0..6 {
+        let (mut lo, mut hi) = (*q, *q);
+        lo[j] -= h;
+        hi[j] += h;
+        let d = pose_error(&forward_pose(&lo), &forward_pose(&hi)) / (2.0 * h);
+        jac.set_column(j, &d);
+    }
+    jac
+}
+
+/// TCP velocity `[vx, vy, vz, ωx, ωy, ωz]` for joint velocities `qd` at `q`.
+pub fn tcp_speed(q: &Joints, qd: &Joints) -> [f64; 6] {
+    let v = jacobian(q) * Vector6::from_column_slice(qd);
+    [v[0], v[1], v[2], v[3], v[4], v[5]]
+}
+
+/// Joint velocities that give the TCP velocity `xd` at `q` (damped least squares, so
+/// speeds stay bounded near singular poses).
+pub fn joint_speed_for(q: &Joints, xd: &[f64; 6]) -> Joints {
+    let jac = jacobian(q);
+    let jt = jac.transpose();
+    let inv = (jac * jt + Matrix6::identity() * 1e-6).try_inverse().unwrap_or_else(Matrix6::zeros);
+    let qd = jt * inv * Vector6::from_column_slice(xd);
+    std::array::from_fn(|j| qd[j])
+}
+
+/// Joint positions that put the flange at `goal`, starting from `near` (so the solution
+/// stays on `near`'s branch): damped Gauss–Newton on the full 6×6 Jacobian. `None` when
+/// it does not converge to within `max_pos` (m) and `max_rot` (rad).
+pub fn inverse(goal: &Pose, near: &Joints, max_pos: f64, max_rot: f64) -> Option<Joints> {
+    let mut x = *near;
+    for _ in 0..200 {
+        let e = pose_error(&forward_pose(&x), goal);
+        if e.fixed_rows::<3>(0).norm() < max_pos && e.fixed_rows::<3>(3).norm() < max_rot {
+            return Some(x);
+        }
+        let jac = jacobian(&x);
+        let jt = jac.transpose();
+        let step = (jt * jac + Matrix6::identity() * 1e-4).try_inverse()? * jt * e;
+        for j in 0..6 {
+            x[j] += step[j].clamp(-0.3, 0.3);
+        }
+    }
+    None
 }
 
 /// Joint positions of the actuated joints that put the end-effector's (y, z) at those
@@ -157,6 +278,45 @@ mod tests {
         assert!((p[1] - goal[1]).abs() < 1e-3 && (p[2] - goal[2]).abs() < 1e-3);
         assert!((sol[1] - q[1]).abs() < 1e-2 && (sol[2] - q[2]).abs() < 1e-2, "same branch: {sol:?} vs {q:?}");
         assert!(inverse_yz(&Q_REF, [0.1, 0.0, 3.0]).is_none(), "3 m up is out of reach");
+    }
+
+    #[test]
+    fn full_pose_agrees_with_position_and_the_inverse_recovers_it() {
+        let pose = forward_pose(&Q_REF);
+        let p = forward(&Q_REF);
+        assert!((0..3).all(|i| (pose[i] - p[i]).abs() < 1e-12), "{pose:?}");
+        assert!((pose[3] * pose[3] + pose[4] * pose[4] + pose[5] * pose[5]).sqrt() > 0.1, "rotation: {pose:?}");
+        let m = pose_to_matrix(&pose);
+        let back = matrix_to_pose(&m);
+        assert!(pose_error(&pose, &back).norm() < 1e-12);
+        // A goal near Q_REF solved from Q_REF lands on it.
+        let mut q = Q_REF;
+        q[0] += 0.1;
+        q[3] -= 0.2;
+        q[5] += 0.3;
+        let goal = forward_pose(&q);
+        let sol = inverse(&goal, &Q_REF, 1e-6, 1e-6).expect("reachable");
+        assert!(pose_error(&forward_pose(&sol), &goal).norm() < 1e-5);
+        assert!(sol.iter().zip(q).all(|(a, b)| (a - b).abs() < 1e-3), "{sol:?} vs {q:?}");
+        assert!(inverse(&[3.0, 0.0, 0.0, 0.0, 0.0, 0.0], &Q_REF, 1e-3, 1e-3).is_none());
+    }
+
+    #[test]
+    fn pose_trans_composes_and_the_jacobian_predicts_motion() {
+        let a = [0.1, 0.2, 0.3, 0.0, 0.0, std::f64::consts::FRAC_PI_2];
+        let b = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let c = pose_trans(&a, &b);
+        // 0.1 along a's x axis, which points along base y after the quarter turn.
+        assert!((c[0] - 0.1).abs() < 1e-12 && (c[1] - 0.3).abs() < 1e-12 && (c[5] - a[5]).abs() < 1e-12);
+        assert!(pose_error(&pose_trans(&a, &pose_inv(&a)), &[0.0; 6]).norm() < 1e-12);
+        let qd = [0.1, -0.2, 0.3, 0.1, 0.05, -0.1];
+        let v = tcp_speed(&Q_REF, &qd);
+        let dt = 1e-5;
+        let q1: Joints = std::array::from_fn(|j| Q_REF[j] + qd[j] * dt);
+        let e = pose_error(&forward_pose(&Q_REF), &forward_pose(&q1)) / dt;
+        assert!((0..6).all(|i| (e[i] - v[i]).abs() < 1e-4), "{e:?} vs {v:?}");
+        let back = joint_speed_for(&Q_REF, &v);
+        assert!(back.iter().zip(qd).all(|(a, b)| (a - b).abs() < 1e-4), "{back:?}");
     }
 
     #[test]

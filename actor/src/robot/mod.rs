@@ -8,6 +8,7 @@
 //! - [`realtime`]: wall-clock pacing and cycle-time statistics.
 //! - [`actor`]: the robot actor loop that joins a learner over iceoryx2.
 //! - [`emulator`]: a UR5 emulator serving RTDE, URScript and dashboard ports.
+//! - [`urscript`]: the emulator's URScript interpreter.
 //! - [`cli`]: flags of `actor robot` and of the `ur5-emulator` binary.
 pub mod actor;
 pub mod cli;
@@ -18,3 +19,4 @@ pub mod kinematics;
 pub mod realtime;
 pub mod rtde;
 pub mod script;
+pub mod urscript;

@@ -30,8 +30,9 @@ impl Mode {
     }
 }
 
-/// First line of every program this module writes (the emulator recognises it).
-pub const MARKER: &str = "# dtppo-control v1";
+/// First line of every program this module writes (a comment, for a human reading the
+/// controller's log).
+pub const HEADER: &str = "# dtppo control program (actor/src/robot/script.rs)";
 
 /// Parameters baked into the control program.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -74,7 +75,7 @@ impl ScriptParams {
         let joints =
             |_: ()| (0..6).map(|k| format!("read_input_float_register({})", d + k)).collect::<Vec<_>>().join(", ");
         format!(
-            "{MARKER}
+            "{HEADER}
 def dtppo_control():
   WATCHDOG_S = {wd}
   STOP_ACC = {sa}
@@ -118,29 +119,6 @@ dtppo_control()
             j = joints(()),
         )
     }
-
-    /// Reads the parameters back from a program this module wrote; `None` for any other
-    /// script (the emulator runs only this program).
-    pub fn parse(program: &str) -> Option<ScriptParams> {
-        let mut lines = program.lines();
-        if lines.next()?.trim() != MARKER {
-            return None;
-        }
-        let mut p =
-            ScriptParams { watchdog_s: f64::NAN, stop_acc: f64::NAN, int_base: u32::MAX, double_base: u32::MAX };
-        for l in lines {
-            let Some((k, v)) = l.trim().split_once(" = ") else { continue };
-            match k {
-                "WATCHDOG_S" => p.watchdog_s = v.parse().ok()?,
-                "STOP_ACC" => p.stop_acc = v.parse().ok()?,
-                "INT_BASE" => p.int_base = v.parse().ok()?,
-                "DOUBLE_BASE" => p.double_base = v.parse().ok()?,
-                _ => {}
-            }
-        }
-        let ok = p.watchdog_s.is_finite() && p.stop_acc.is_finite() && p.int_base < 46 && p.double_base < 40;
-        ok.then_some(p)
-    }
 }
 
 /// A one-line program that stops the arm (sent on exit; replaces the control program).
@@ -153,16 +131,15 @@ mod tests {
     use super::*;
 
     #[test]
-    fn program_round_trips_its_parameters_and_uses_the_registers() {
+    fn program_bakes_in_its_parameters_and_uses_the_registers() {
         let p = ScriptParams { watchdog_s: 0.15, stop_acc: 3.0, int_base: 30, double_base: 26 };
         let text = p.program();
-        assert_eq!(ScriptParams::parse(&text), Some(p));
         assert!(text.contains("read_input_integer_register(30)") && text.contains("read_input_float_register(33)"));
         assert!(text.contains("speedj(") && text.contains("stopj(STOP_ACC)") && text.contains("movej("));
         assert!(text.trim_end().ends_with("dtppo_control()"));
         assert_eq!(p.input_names().len(), 11);
         assert_eq!(p.input_names()[10], "input_double_register_33");
-        assert!(ScriptParams::parse("def other():\n  stopj(2)\nend\n").is_none());
-        assert!(ScriptParams::parse(&text.replace("WATCHDOG_S = 0.15", "WATCHDOG_S = x")).is_none());
+        assert!(text.contains("WATCHDOG_S = 0.15") && text.contains("STOP_ACC = 3"));
+        crate::robot::urscript::parse(&text).expect("the program parses");
     }
 }

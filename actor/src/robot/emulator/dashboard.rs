@@ -1,0 +1,204 @@
+//! The dashboard server (port 29999): the controller's line commands and their reply
+//! strings, as clients that parse the replies (ur_rtde's `DashboardClient`) expect them.
+//! Commands that PolyScope added in 5.x answer as a CB3 does when emulating one.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpStream;
+use std::sync::Arc;
+
+use super::{ROBOT_IDLE, ROBOT_POWER_OFF, ROBOT_RUNNING, Request, RunState, Shared, World, lock};
+use crate::robot::client::{SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP};
+use crate::robot::urscript;
+
+/// The serial number the emulated arm reports.
+const SERIAL: &str = "20255500001";
+
+fn safety_name(mode: i32) -> &'static str {
+    match mode {
+        SAFETY_NORMAL => "NORMAL",
+        2 => "REDUCED",
+        SAFETY_PROTECTIVE_STOP => "PROTECTIVE_STOP",
+        4 => "RECOVERY",
+        5 => "SAFEGUARD_STOP",
+        6 => "SYSTEM_EMERGENCY_STOP",
+        7 => "ROBOT_EMERGENCY_STOP",
+        8 => "VIOLATION",
+        _ => "FAULT",
+    }
+}
+
+fn robot_mode_name(mode: i32) -> &'static str {
+    match mode {
+        ROBOT_POWER_OFF => "POWER_OFF",
+        4 => "POWER_ON",
+        ROBOT_IDLE => "IDLE",
+        ROBOT_RUNNING => "RUNNING",
+        _ => "DISCONNECTED",
+    }
+}
+
+fn state_name(w: &World) -> String {
+    let state = match w.run_state {
+        RunState::Playing => "PLAYING",
+        RunState::Paused => "PAUSED",
+        RunState::Stopped => "STOPPED",
+    };
+    let name = w.loaded.as_ref().map(|(n, _)| n.clone()).or_else(|| w.program_name.clone());
+    format!("{state} {}", name.unwrap_or_else(|| "<unnamed>".into()))
+}
+
+/// The reply to one command line (`None`: close the connection after `Disconnected`).
+fn reply(sh: &Shared, line: &str) -> Option<String> {
+    let raw = line.trim();
+    let cmd = raw.to_lowercase();
+    let e_series = sh.cfg.e_series();
+    let (major, minor, bugfix, build) = sh.cfg.version();
+    let mut w = lock(sh);
+    let not_understood = || format!("could not understand: '{raw}'");
+    Some(match cmd.as_str() {
+        "polyscopeversion" => format!("URSoftware {major}.{minor}.{bugfix}.{build} (Nov 02 2023)"),
+        "version" if e_series => format!("Version {major}.{minor}.{bugfix}.{build}"),
+        "is in remote control" if e_series => "true".into(),
+        "get serial number" if e_series => SERIAL.into(),
+        "get robot model" => "UR5".into(),
+        "power on" => {
+            if w.robot_mode == ROBOT_POWER_OFF {
+                w.robot_mode = ROBOT_IDLE;
+                w.log_line("robot powered on".into());
+            }
+            "Powering on".into()
+        }
+        "power off" => {
+            w.robot_mode = ROBOT_POWER_OFF;
+            w.requests.push(Request::Stop("power off"));
+            w.run_state = RunState::Stopped;
+            "Powering off".into()
+        }
+        "brake release" => {
+            if w.robot_mode != ROBOT_POWER_OFF {
+                w.robot_mode = ROBOT_RUNNING;
+            }
+            "Brake releasing".into()
+        }
+        "play" => match (w.run_state, w.loaded.clone()) {
+            _ if w.robot_mode != ROBOT_RUNNING || w.safety_mode != SAFETY_NORMAL => "Failed to execute: play".into(),
+            (RunState::Paused, _) => {
+                w.requests.push(Request::Resume);
+                "Starting program".into()
+            }
+            (_, Some((name, text))) => match urscript::parse(&text) {
+                Ok(p) => {
+                    w.requests.push(Request::Start(p, format!("the dashboard ({name})")));
+                    "Starting program".into()
+                }
+                Err(e) => {
+                    w.log_line(format!("program {name} not started: syntax error at {e}"));
+                    "Failed to execute: play".into()
+                }
+            },
+            _ => "Failed to execute: play".into(),
+        },
+        "pause" => {
+            if w.run_state == RunState::Playing {
+                w.requests.push(Request::Pause);
+                "Pausing program".into()
+            } else {
+                "Failed to execute: pause".into()
+            }
+        }
+        "stop" => {
+            if w.run_state == RunState::Stopped {
+                "Failed to execute: stop".into()
+            } else {
+                w.requests.push(Request::Stop("stopped from the dashboard"));
+                "Stopped".into()
+            }
+        }
+        "running" => format!("Program running: {}", w.run_state == RunState::Playing),
+        "programstate" => state_name(&w),
+        "get loaded program" => match &w.loaded {
+            Some((name, _)) => format!("Loaded program: {name}"),
+            None => "No program loaded".into(),
+        },
+        "isprogramsaved" => format!("true {}", w.loaded.as_ref().map_or("<unnamed>", |(n, _)| n.as_str())),
+        "unlock protective stop" => match w.pstop_at {
+            Some(at) if at.elapsed() < sh.cfg.unlock_delay => format!(
+                "Cannot unlock protective stop until {}s after occurrence. Always inspect cause of protective stop \
+                 before unlocking",
+                sh.cfg.unlock_delay.as_secs_f64()
+            ),
+            _ => {
+                w.safety_mode = SAFETY_NORMAL;
+                w.pstop_at = None;
+                "Protective stop releasing".into()
+            }
+        },
+        "safetymode" => format!("Safetymode: {}", safety_name(w.safety_mode)),
+        "safetystatus" => format!("Safetystatus: {}", safety_name(w.safety_mode)),
+        "robotmode" => format!("Robotmode: {}", robot_mode_name(w.robot_mode)),
+        "close safety popup" => "closing safety popup".into(),
+        "close popup" => "closing popup".into(),
+        "restart safety" => {
+            w.safety_mode = SAFETY_NORMAL;
+            w.pstop_at = None;
+            w.robot_mode = ROBOT_POWER_OFF;
+            "Restarting safety".into()
+        }
+        "shutdown" => "Shutting down".into(),
+        "clear operational mode" => "operational mode is no longer controlled by Dashboard Server".into(),
+        "get operational mode" if e_series => "NONE".into(),
+        "emulator stats" => serde_json::to_string(&w.stats).unwrap_or_default(),
+        "quit" => return None,
+        _ => {
+            if let Some(rest) = cmd.strip_prefix("load ") {
+                let name = raw[raw.len() - rest.len()..].trim().to_owned();
+                load(sh, &mut w, &name)
+            } else if cmd.starts_with("popup ") {
+                w.log_line(format!("popup: {}", &raw[6..]));
+                "showing popup".into()
+            } else if cmd.starts_with("addtolog ") {
+                w.log_line(format!("log: {}", &raw[9..]));
+                "Added log message".into()
+            } else if cmd.starts_with("setuserrole ") && !e_series {
+                format!("Setting user role: {}", &raw[12..])
+            } else {
+                not_understood()
+            }
+        }
+    })
+}
+
+/// `load NAME`: a URScript program from the programs folder.
+fn load(sh: &Shared, w: &mut World, name: &str) -> String {
+    let Some(dir) = &sh.cfg.programs_dir else { return format!("File not found: {name}") };
+    // Only names inside the folder.
+    let rel = name.trim_start_matches("/programs/").trim_start_matches('/');
+    if rel.split('/').any(|c| c == "..") {
+        return format!("File not found: {name}");
+    }
+    match std::fs::read_to_string(dir.join(rel)) {
+        Ok(text) => {
+            w.loaded = Some((name.to_owned(), text));
+            w.program_name = None;
+            format!("Loading program: {name}")
+        }
+        Err(_) => format!("File not found: {name}"),
+    }
+}
+
+pub(super) fn session(sh: &Arc<Shared>, s: TcpStream, _id: usize) {
+    let Ok(mut out) = s.try_clone() else { return };
+    if out.write_all(b"Connected: Universal Robots Dashboard Server\n").is_err() {
+        return;
+    }
+    let mut lines = BufReader::new(s).lines();
+    while let Some(Ok(line)) = lines.next() {
+        let Some(r) = reply(sh, &line) else {
+            let _ = out.write_all(b"Disconnected\n");
+            return;
+        };
+        if out.write_all(format!("{r}\n").as_bytes()).is_err() {
+            return;
+        }
+    }
+}

@@ -1,0 +1,379 @@
+//! The controller's built-in functions: motion (they consume control cycles), state and
+//! kinematics, RTDE registers and the watchdog, digital outputs, messages, maths. A name
+//! that is neither a definition nor listed here is a runtime error (`unknown function`),
+//! as on the controller; functions of the real controller this emulator does not model
+//! (force mode, conveyor tracking, …) say so by name.
+
+use super::eval::{Args, Flow, Thread, error};
+use super::value::Value;
+use super::{Bank, Digital, Motion};
+use crate::robot::kinematics;
+
+/// Functions of the real controller that this emulator knows but does not model.
+const NOT_MODELLED: [&str; 11] = [
+    "force_mode",
+    "end_force_mode",
+    "freedrive_mode",
+    "end_freedrive_mode",
+    "teach_mode",
+    "end_teach_mode",
+    "conveyor_pulse_decode",
+    "track_conveyor_linear",
+    "tool_contact",
+    "servoc",
+    "jog",
+];
+
+/// Calls built-in `a.name`.
+pub fn call(th: &mut Thread, a: &Args) -> Result<Value, Flow> {
+    let robot = std::sync::Arc::clone(&th.sh.robot);
+    let dt = robot.steptime();
+    let scale = robot.speed_fraction().clamp(1e-3, 1.0);
+    let f = |x: f64| Ok(Value::Float(x));
+    let math1 = |g: fn(f64) -> f64| -> Result<Value, Flow> { Ok(Value::Float(g(a.num(0, "f", None)?))) };
+    match a.name.as_str() {
+        // ------------------------------------------------------------ time
+        "sync" => {
+            th.yield_cycle()?;
+            Ok(Value::None)
+        }
+        "sleep" => {
+            let t = a.num(0, "t", None)?;
+            for _ in 0..cycles(t, dt) {
+                th.yield_cycle()?;
+            }
+            Ok(Value::None)
+        }
+        "get_steptime" => f(dt),
+        // ------------------------------------------------------------ motion
+        "speedj" => {
+            let qd = a.six(0, "qd")?;
+            let acc = a.num(1, "a", Some(1.4))?.abs().max(1e-3);
+            let t = a.num(2, "t", Some(0.0))?.max(0.0);
+            let id = robot.command(Motion::Speed { qd: qd.map(|v| v * scale), acc, t: t.max(dt) });
+            hold(th, id, cycles(t, dt))
+        }
+        "speedl" => {
+            let xd = a.six(0, "xd")?;
+            let acc = a.num(1, "a", Some(1.2))?.abs().max(1e-3);
+            let t = a.num(2, "t", Some(0.0))?.max(0.0);
+            let id = robot.command(Motion::SpeedL { xd: xd.map(|v| v * scale), acc, t: t.max(dt) });
+            hold(th, id, cycles(t, dt))
+        }
+        "stopj" | "stopl" => {
+            let acc = a.num(0, "a", None)?.abs().max(1e-3);
+            let id = robot.command(Motion::Stop { acc });
+            wait_done(th, id)
+        }
+        "movej" | "movel" | "movep" => {
+            let target = a.req(0, if a.name == "movej" { "q" } else { "pose" })?.clone();
+            let linear = a.name != "movej";
+            let (acc, vel) = if linear {
+                (a.num(1, "a", Some(1.2))?, a.num(2, "v", Some(0.25))?)
+            } else {
+                (a.num(1, "a", Some(1.4))?, a.num(2, "v", Some(1.05))?)
+            };
+            let t = a.num(3, "t", Some(0.0))?;
+            let now = robot.state();
+            let m = match (&target, linear) {
+                (Value::Pose(p), true) => {
+                    let from = kinematics::forward_pose(&now.q);
+                    let e = kinematics::pose_error(&from, p);
+                    let d = e.fixed_rows::<3>(0).norm().max(e.fixed_rows::<3>(3).norm() * 0.1);
+                    Motion::MoveL { pose: *p, t: duration(d, acc, vel, t) / scale }
+                }
+                _ => {
+                    let q = match &target {
+                        Value::Pose(p) => kinematics::inverse(p, &now.q, 1e-6, 1e-6)
+                            .ok_or_else(|| error(a.at, format!("`{}`: no inverse kinematics for {target}", a.name)))?,
+                        v => v.six().ok_or_else(|| {
+                            error(a.at, format!("`{}` needs a pose or 6 joint positions, not {v}", a.name))
+                        })?,
+                    };
+                    let d = q.iter().zip(now.q).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+                    Motion::MoveJ { q, t: duration(d, acc, vel, t) / scale }
+                }
+            };
+            let id = robot.command(m);
+            wait_done(th, id)
+        }
+        "servoj" => {
+            let q = a.six(0, "q")?;
+            let t = a.num(3, "t", Some(0.002))?.max(dt);
+            let id = robot.command(Motion::Servo { q, t });
+            hold(th, id, cycles(t, dt))
+        }
+        // ------------------------------------------------------------ state
+        "get_actual_joint_positions" => Ok(Value::joints(robot.state().q)),
+        "get_actual_joint_speeds" => Ok(Value::joints(robot.state().qd)),
+        "get_target_joint_positions" => Ok(Value::joints(robot.state().target_q)),
+        "get_target_joint_speeds" => Ok(Value::joints(robot.state().target_qd)),
+        "get_actual_tcp_pose" => Ok(Value::Pose(kinematics::forward_pose(&robot.state().q))),
+        "get_target_tcp_pose" => Ok(Value::Pose(kinematics::forward_pose(&robot.state().target_q))),
+        "get_actual_tcp_speed" => {
+            let s = robot.state();
+            Ok(Value::List(kinematics::tcp_speed(&s.q, &s.qd).iter().map(|&x| Value::Float(x)).collect()))
+        }
+        "get_target_tcp_speed" => {
+            let s = robot.state();
+            Ok(Value::List(kinematics::tcp_speed(&s.target_q, &s.target_qd).iter().map(|&x| Value::Float(x)).collect()))
+        }
+        "get_tcp_force" | "get_joint_torques" | "get_actual_tcp_force" => Ok(Value::joints([0.0; 6])),
+        "get_tcp_offset" => Ok(Value::Pose([0.0; 6])),
+        "get_forward_kin" => {
+            let q = match a.get(0, "q") {
+                Some(v) => v.six().ok_or_else(|| error(a.at, format!("`get_forward_kin` needs 6 joints, not {v}")))?,
+                None => robot.state().q,
+            };
+            Ok(Value::Pose(kinematics::forward_pose(&q)))
+        }
+        "get_inverse_kin" | "get_inverse_kin_has_solution" => {
+            let x = a.six(0, "x")?;
+            let near = match a.get(1, "qnear") {
+                Some(v) => v.six().ok_or_else(|| error(a.at, format!("`{}`: qnear must be 6 joints", a.name)))?,
+                None => robot.state().q,
+            };
+            // The controller's defaults are 1e-10; a numerical solver stops at 1e-9.
+            let pe = a.num(2, "maxPositionError", Some(1e-10))?.max(1e-9);
+            let oe = a.num(3, "maxOrientationError", Some(1e-10))?.max(1e-9);
+            let sol = kinematics::inverse(&x, &near, pe, oe);
+            if a.name == "get_inverse_kin_has_solution" {
+                return Ok(Value::Bool(sol.is_some()));
+            }
+            sol.map(Value::joints)
+                .ok_or_else(|| error(a.at, format!("get_inverse_kin: no solution for {}", Value::Pose(x))))
+        }
+        "pose_trans" => Ok(Value::Pose(kinematics::pose_trans(&a.six(0, "p_from")?, &a.six(1, "p_from_to")?))),
+        "pose_inv" => Ok(Value::Pose(kinematics::pose_inv(&a.six(0, "p_from")?))),
+        "pose_add" => {
+            let (p, q) = (a.six(0, "p_1")?, a.six(1, "p_2")?);
+            let mut r = kinematics::pose_trans(&[0.0, 0.0, 0.0, q[3], q[4], q[5]], &[0.0, 0.0, 0.0, p[3], p[4], p[5]]);
+            (0..3).for_each(|i| r[i] = p[i] + q[i]);
+            Ok(Value::Pose(r))
+        }
+        "pose_sub" => {
+            let (p, q) = (a.six(0, "p_to")?, a.six(1, "p_from")?);
+            let inv = kinematics::pose_inv(&[0.0, 0.0, 0.0, q[3], q[4], q[5]]);
+            let mut r = kinematics::pose_trans(&inv, &[0.0, 0.0, 0.0, p[3], p[4], p[5]]);
+            (0..3).for_each(|i| r[i] = p[i] - q[i]);
+            Ok(Value::Pose(r))
+        }
+        "pose_dist" | "point_dist" => {
+            let (p, q) = (a.six(0, "p_from")?, a.six(1, "p_to")?);
+            f(((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+        }
+        "is_within_safety_limits" => {
+            let v = a.req(0, "pose")?;
+            let q = match v {
+                Value::Pose(p) => kinematics::inverse(p, &robot.state().q, 1e-6, 1e-6),
+                v => v.six(),
+            };
+            Ok(Value::Bool(q.is_some_and(|q| q.iter().all(|x| x.abs() <= 2.0 * std::f64::consts::PI))))
+        }
+        "is_steady" => Ok(Value::Bool(robot.state().qd.iter().all(|v| v.abs() < 1e-4))),
+        "set_payload" | "set_payload_mass" | "set_target_payload" => {
+            let m = a.num(0, "m", None)?;
+            let cog = match a.get(1, "cog").and_then(|v| match v {
+                Value::List(l) if l.len() == 3 => Some([l[0].num()?, l[1].num()?, l[2].num()?]),
+                _ => None,
+            }) {
+                Some(c) => c,
+                None => [0.0; 3],
+            };
+            robot.set_payload(m, cog);
+            Ok(Value::None)
+        }
+        // Settings without an effect here: the TCP stays at the flange, and force mode
+        // (whose gains these are) is not modelled.
+        "set_tcp"
+        | "set_gravity"
+        | "set_tool_voltage"
+        | "set_safety_mode_transition_hardness"
+        | "force_mode_set_damping"
+        | "force_mode_set_gain_scaling"
+        | "zero_ftsensor" => Ok(Value::None),
+        // ------------------------------------------------------------ registers, watchdog
+        "read_input_integer_register" => register(th, a, Bank::InputInt),
+        "read_input_float_register" => register(th, a, Bank::InputFloat),
+        "read_input_boolean_register" => register(th, a, Bank::InputBool),
+        "read_output_integer_register" => register(th, a, Bank::OutputInt),
+        "read_output_float_register" => register(th, a, Bank::OutputFloat),
+        "read_output_boolean_register" => register(th, a, Bank::OutputBool),
+        "write_output_integer_register" | "write_output_float_register" | "write_output_boolean_register" => {
+            let bank = match a.name.as_str() {
+                "write_output_integer_register" => Bank::OutputInt,
+                "write_output_float_register" => Bank::OutputFloat,
+                _ => Bank::OutputBool,
+            };
+            let n = a.int(0, "address")?;
+            let v = a.req(1, "value")?;
+            if !robot.set_register(bank, n, v) {
+                return Err(error(
+                    a.at,
+                    format!("`{}`: address {n} out of range or value {v} of the wrong type", a.name),
+                ));
+            }
+            Ok(Value::None)
+        }
+        "rtde_set_watchdog" => {
+            let var = match a.req(0, "variable_name")? {
+                Value::Str(s) => s.clone(),
+                v => return Err(error(a.at, format!("`rtde_set_watchdog`: variable name must be a string, not {v}"))),
+            };
+            let hz = a.num(1, "min_frequency", None)?;
+            let action = match a.get(2, "action") {
+                Some(Value::Str(s)) => s.clone(),
+                _ => "pause".into(),
+            };
+            robot.set_watchdog(&var, hz, &action).map_err(|m| error(a.at, m))?;
+            Ok(Value::None)
+        }
+        // ------------------------------------------------------------ digital I/O
+        "set_standard_digital_out" | "set_configurable_digital_out" | "set_tool_digital_out" => {
+            let n = a.int(0, "n")?;
+            let b = a.req(1, "b")?.truth().ok_or_else(|| error(a.at, format!("`{}`: b must be a boolean", a.name)))?;
+            if !robot.set_digital_out(group(&a.name), n, b) {
+                return Err(error(a.at, format!("`{}`: output {n} does not exist", a.name)));
+            }
+            Ok(Value::None)
+        }
+        "get_standard_digital_out" | "get_configurable_digital_out" | "get_tool_digital_out" => {
+            let n = a.int(0, "n")?;
+            robot
+                .digital_out(group(&a.name), n)
+                .map(Value::Bool)
+                .ok_or_else(|| error(a.at, format!("`{}`: output {n} does not exist", a.name)))
+        }
+        "get_standard_digital_in" | "get_configurable_digital_in" | "get_tool_digital_in" => Ok(Value::Bool(false)),
+        // ------------------------------------------------------------ messages
+        "textmsg" => {
+            let s = a.pos.iter().map(ToString::to_string).collect::<String>();
+            robot.log(&format!("textmsg: {s}"));
+            Ok(Value::None)
+        }
+        "popup" => {
+            robot.log(&format!("popup: {}", a.get(0, "s").map(ToString::to_string).unwrap_or_default()));
+            Ok(Value::None)
+        }
+        "to_str" | "str_cat" => Ok(Value::Str(a.pos.iter().map(ToString::to_string).collect())),
+        "str_len" => match a.req(0, "s")? {
+            Value::Str(s) => Ok(Value::Int(s.chars().count() as i64)),
+            v => Err(error(a.at, format!("`str_len` needs a string, not {v}"))),
+        },
+        // ------------------------------------------------------------ maths
+        "sin" => math1(f64::sin),
+        "cos" => math1(f64::cos),
+        "tan" => math1(f64::tan),
+        "asin" => math1(f64::asin),
+        "acos" => math1(f64::acos),
+        "atan" => math1(f64::atan),
+        "sqrt" => {
+            let x = a.num(0, "f", None)?;
+            if x < 0.0 {
+                return Err(error(a.at, format!("sqrt of a negative number ({x})")));
+            }
+            f(x.sqrt())
+        }
+        "fabs" => math1(f64::abs),
+        "d2r" => math1(f64::to_radians),
+        "r2d" => math1(f64::to_degrees),
+        "log" => math1(f64::ln),
+        "floor" => Ok(Value::Int(a.num(0, "f", None)?.floor() as i64)),
+        "ceil" => Ok(Value::Int(a.num(0, "f", None)?.ceil() as i64)),
+        "round" => Ok(Value::Int(a.num(0, "f", None)?.round() as i64)),
+        "atan2" => f(a.num(0, "y", None)?.atan2(a.num(1, "x", None)?)),
+        "pow" => f(a.num(0, "base", None)?.powf(a.num(1, "exponent", None)?)),
+        "norm" => match a.req(0, "a")? {
+            Value::Int(v) => Ok(Value::Int(v.abs())),
+            Value::Float(v) => f(v.abs()),
+            v => {
+                let l: Option<Vec<f64>> = match v {
+                    Value::Pose(p) => Some(p.to_vec()),
+                    Value::List(l) => l.iter().map(Value::num).collect(),
+                    _ => None,
+                };
+                let l = l.ok_or_else(|| error(a.at, format!("`norm` needs numbers, not {v}")))?;
+                f(l.iter().map(|x| x * x).sum::<f64>().sqrt())
+            }
+        },
+        "length" => match a.req(0, "v")? {
+            Value::List(l) => Ok(Value::Int(l.len() as i64)),
+            Value::Pose(_) => Ok(Value::Int(6)),
+            Value::Str(s) => Ok(Value::Int(s.chars().count() as i64)),
+            v => Err(error(a.at, format!("`length` needs a list, not {v}"))),
+        },
+        "to_num" => match a.req(0, "s")? {
+            Value::Str(s) => s
+                .trim()
+                .parse::<i64>()
+                .map(Value::Int)
+                .or_else(|_| s.trim().parse::<f64>().map(Value::Float))
+                .map_err(|_| error(a.at, format!("`to_num`: `{s}` is not a number"))),
+            v => v.num().map(Value::Float).ok_or_else(|| error(a.at, format!("`to_num` needs a string, not {v}"))),
+        },
+        "binary_list_to_integer" => match a.req(0, "l")? {
+            Value::List(l) => Ok(Value::Int(
+                l.iter().enumerate().filter(|(_, b)| b.truth() == Some(true)).map(|(i, _)| 1i64 << i.min(62)).sum(),
+            )),
+            v => Err(error(a.at, format!("`binary_list_to_integer` needs a list, not {v}"))),
+        },
+        "integer_to_binary_list" => {
+            let x = a.int(0, "x")?;
+            Ok(Value::List((0..32).map(|i| Value::Bool(x >> i & 1 == 1)).collect()))
+        }
+        name if NOT_MODELLED.contains(&name) => Err(error(
+            a.at,
+            format!("`{name}` is a controller function this emulator does not model (see docs/robot.md)"),
+        )),
+        name => Err(error(a.at, format!("unknown function `{name}`"))),
+    }
+}
+
+/// Control cycles in `t` seconds (at least one).
+fn cycles(t: f64, dt: f64) -> u64 {
+    if t.is_finite() && t > 0.0 { ((t / dt) - 1e-9).ceil().max(1.0) as u64 } else { 1 }
+}
+
+/// Duration of a rest-to-rest move of `d` at acceleration `a` and speed `v`, unless a
+/// time `t` is given.
+fn duration(d: f64, a: f64, v: f64, t: f64) -> f64 {
+    if t > 0.0 {
+        return t;
+    }
+    let (a, v) = (a.abs().max(1e-3), v.abs().max(1e-3));
+    // Trapezoid, or triangle when `v` is not reached.
+    if d * a > v * v { d / v + v / a } else { 2.0 * (d / a).sqrt() }
+}
+
+/// Holds a velocity or servo command for `n` cycles.
+fn hold(th: &mut Thread, _id: u64, n: u64) -> Result<Value, Flow> {
+    for _ in 0..n {
+        th.yield_cycle()?;
+    }
+    Ok(Value::None)
+}
+
+/// Yields until motion `id` is over (at least one cycle).
+fn wait_done(th: &mut Thread, id: u64) -> Result<Value, Flow> {
+    loop {
+        th.yield_cycle()?;
+        if th.sh.robot.motion_done(id) {
+            return Ok(Value::None);
+        }
+    }
+}
+
+fn register(th: &Thread, a: &Args, bank: Bank) -> Result<Value, Flow> {
+    let n = a.int(0, "address")?;
+    th.sh.robot.register(bank, n).ok_or_else(|| error(a.at, format!("`{}`: address {n} out of range", a.name)))
+}
+
+fn group(name: &str) -> Digital {
+    if name.contains("configurable") {
+        Digital::Configurable
+    } else if name.contains("tool") {
+        Digital::Tool
+    } else {
+        Digital::Standard
+    }
+}

@@ -1,0 +1,192 @@
+//! A URScript interpreter for the UR5 emulator: a tree-walking interpreter in the shape
+//! of *Crafting Interpreters*, one file per stage.
+//!
+//! - [`lexer`]: text to tokens with line and column.
+//! - [`parser`]: tokens to the [`ast`] (plain enums), definitions hoisted.
+//! - [`value`]: runtime values and their operators.
+//! - [`eval`]: statements and expressions of one URScript thread.
+//! - [`builtins`]: the controller's functions (motion, state, kinematics, registers,
+//!   I/O, messages, maths) over the [`Robot`] the emulator provides.
+//! - [`scheduler`]: threads advanced once per control cycle, like the controller's.
+//!
+//! Every error names its line and column; a malformed program is a [`ScriptError`], never
+//! a panic (the parser is fuzzed).
+
+pub mod ast;
+pub mod builtins;
+pub mod eval;
+pub mod lexer;
+pub mod parser;
+pub mod scheduler;
+pub mod value;
+
+use std::fmt;
+
+pub use parser::parse;
+pub use scheduler::{Outcome, Scheduler};
+pub use value::Value;
+
+/// A parse or runtime error at a place in the program text.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScriptError {
+    /// Line (1-based).
+    pub line: u32,
+    /// Column (1-based).
+    pub col: u32,
+    /// What went wrong.
+    pub message: String,
+}
+
+impl ScriptError {
+    /// An error at `line:col`.
+    pub fn new(line: u32, col: u32, message: impl Into<String>) -> ScriptError {
+        ScriptError { line, col, message: message.into() }
+    }
+}
+
+impl fmt::Display for ScriptError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "line {}:{}: {}", self.line, self.col, self.message)
+    }
+}
+
+impl std::error::Error for ScriptError {}
+
+/// A motion command, as the built-ins hand it to the arm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Motion {
+    /// `speedj`: joint velocities, reached at `acc` (rad/s²), held until `t` (s of
+    /// controller time from now) has passed; then the arm decelerates at `acc`.
+    Speed {
+        /// Joint velocities (rad/s).
+        qd: [f64; 6],
+        /// Acceleration (rad/s²).
+        acc: f64,
+        /// How long the command holds (s).
+        t: f64,
+    },
+    /// `speedl`: a TCP velocity (m/s, rad/s), through the Jacobian.
+    SpeedL {
+        /// TCP velocity, base frame.
+        xd: [f64; 6],
+        /// Joint acceleration limit (rad/s²).
+        acc: f64,
+        /// How long the command holds (s).
+        t: f64,
+    },
+    /// `stopj`/`stopl`: decelerate to rest at `acc`.
+    Stop {
+        /// Deceleration (rad/s²).
+        acc: f64,
+    },
+    /// `movej`: to joint positions in `t` seconds (a smooth rest-to-rest profile).
+    MoveJ {
+        /// Goal.
+        q: [f64; 6],
+        /// Duration (s), from the time given or from `a` and `v`.
+        t: f64,
+    },
+    /// `movel`: the TCP along a straight line to `pose` in `t` seconds.
+    MoveL {
+        /// Goal pose.
+        pose: [f64; 6],
+        /// Duration (s).
+        t: f64,
+    },
+    /// `servoj`: toward joint positions, arriving after `t` seconds.
+    Servo {
+        /// Goal.
+        q: [f64; 6],
+        /// Time to reach it (s).
+        t: f64,
+    },
+}
+
+/// The robot state the built-ins read.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ArmState {
+    /// Controller time (s).
+    pub time: f64,
+    /// Actual joint positions.
+    pub q: [f64; 6],
+    /// Actual joint velocities.
+    pub qd: [f64; 6],
+    /// Target joint positions.
+    pub target_q: [f64; 6],
+    /// Target joint velocities.
+    pub target_qd: [f64; 6],
+}
+
+/// Register banks the scripts read and write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Bank {
+    /// `input_int_register_N` (written by RTDE clients).
+    InputInt,
+    /// `input_double_register_N`.
+    InputFloat,
+    /// `input_bit_register_N`.
+    InputBool,
+    /// `output_int_register_N` (written by the program).
+    OutputInt,
+    /// `output_double_register_N`.
+    OutputFloat,
+    /// `output_bit_register_N`.
+    OutputBool,
+}
+
+/// Digital output groups.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Digital {
+    /// Standard outputs 0–7.
+    Standard,
+    /// Configurable outputs 0–7.
+    Configurable,
+    /// Tool outputs 0–1.
+    Tool,
+}
+
+/// What the emulator gives the interpreter: the arm, its registers and its log. Calls
+/// come from the interpreter's threads, one at a time, between control ticks.
+pub trait Robot: Send + Sync {
+    /// Control period (s).
+    fn steptime(&self) -> f64;
+    /// The arm now.
+    fn state(&self) -> ArmState;
+    /// Starts a motion; returns its id.
+    fn command(&self, m: Motion) -> u64;
+    /// Whether motion `id` is over: arrived (moves), at rest (stops), or replaced.
+    fn motion_done(&self, id: u64) -> bool;
+    /// Reads register `n` of `bank`; `None` when `n` is out of range.
+    fn register(&self, bank: Bank, n: i64) -> Option<Value>;
+    /// Writes an output register; `false` when `n` is out of range.
+    fn set_register(&self, bank: Bank, n: i64, v: &Value) -> bool;
+    /// A digital output.
+    fn digital_out(&self, group: Digital, n: i64) -> Option<bool>;
+    /// Sets a digital output; `false` when `n` is out of range.
+    fn set_digital_out(&self, group: Digital, n: i64, on: bool) -> bool;
+    /// `textmsg`, `popup` and program events, for the controller's log.
+    fn log(&self, text: &str);
+    /// `rtde_set_watchdog(variable, min_frequency, action)`.
+    fn set_watchdog(&self, variable: &str, min_hz: f64, action: &str) -> Result<(), String>;
+    /// `set_payload(mass, cog)`.
+    fn set_payload(&self, mass: f64, cog: [f64; 3]);
+    /// The speed slider's fraction (0–1), which scales motion.
+    fn speed_fraction(&self) -> f64;
+}
+
+/// Parses arbitrary bytes as a program (the fuzz target's body): returns whether it
+/// parsed; an error must carry a position inside the text.
+pub fn exercise(bytes: &[u8]) -> bool {
+    let text = String::from_utf8_lossy(bytes);
+    match parse(&text) {
+        Ok(_) => true,
+        Err(e) => {
+            let lines = text.lines().count().max(1) as u32 + 1;
+            assert!(e.line >= 1 && e.line <= lines, "error line {} outside the text: {e}", e.line);
+            false
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
