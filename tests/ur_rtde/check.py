@@ -229,7 +229,7 @@ def case_control(rate):
     assert c.isConnected() and c.isProgramRunning(), "the control script runs"
     started = stats()["programs_started"]
     assert started >= 1, "the emulator ran the uploaded script"
-    # speedJ: joint 0 at 0.2 rad/s until stopJ.
+    # speedJ: joint 0 at 0.2 rad/s until speedStop.
     q0 = r.getActualQ()
     assert c.speedJ([0.2, 0, 0, 0, 0, 0], 1.0, 0.0)
     wait_for("joint 0 at 0.2 rad/s", lambda: abs(r.getActualQd()[0] - 0.2) < 1e-6)
@@ -238,10 +238,16 @@ def case_control(rate):
     wait_for("the arm at rest", lambda: r.getActualQd() == [0.0] * 6)
     moved = r.getActualQ()[0] - q0[0]
     assert 0.06 < moved, f"joint 0 moved {moved} rad under speedJ"
-    c.speedJ([0, 0, 0, 0, 0, -0.3], 2.0, 0.0)
-    wait_for("joint 5 moving", lambda: r.getActualQd()[5] < -0.1)
+    # stopJ: an asynchronous moveJ, stopped on the way.
+    far = list(r.getActualQ())
+    far[5] += 1.5
+    start = r.getActualQ()[5]
+    assert c.moveJ(far, 0.5, 1.0, True)
+    wait_for("joint 5 moving", lambda: r.getActualQd()[5] > 0.1)
     c.stopJ(2.0)
     wait_for("stopJ to stop the arm", lambda: r.getActualQd() == [0.0] * 6)
+    stopped_at = r.getActualQ()[5] - start
+    assert 0.0 < stopped_at < 1.4, f"stopJ stopped joint 5 after {stopped_at} rad of the 1.5"
     # moveJ: blocking, to where it should.
     goal = list(Q_REF)
     goal[0] += 0.1
@@ -254,7 +260,7 @@ def case_control(rate):
     c.stopScript()
     c.disconnect()
     r.disconnect()
-    return {"speedj_moved": moved, "programs_started": started}
+    return {"speedj_moved": moved, "stopj_at": stopped_at, "programs_started": started}
 
 
 def main():
