@@ -553,11 +553,12 @@ fn controller(sh: &Arc<Shared>) {
         }
         watchdogs(&mut w);
         step(&mut w, &sh.cfg, dt);
-        if w.run_state == RunState::Stopped && scheduler.running().is_some() {
+        let halted = w.run_state == RunState::Stopped;
+        drop(w);
+        if halted && scheduler.running().is_some() {
             // A protective stop or a watchdog ended the program inside the step.
             scheduler.stop();
         }
-        drop(w);
         sh.tick.notify_all();
     }
 }

@@ -5,7 +5,6 @@ use std::sync::{Arc, Mutex};
 
 use super::*;
 
-#[derive(Default)]
 struct Rec {
     q: [f64; 6],
     motions: Vec<(u64, Motion)>,
@@ -19,6 +18,24 @@ struct Rec {
     digital: u8,
     /// Motions complete after this many `motion_done` queries.
     busy_polls: u32,
+}
+
+impl Default for Rec {
+    fn default() -> Rec {
+        Rec {
+            q: [0.0; 6],
+            motions: Vec::new(),
+            int_in: [0; 48],
+            float_in: [0.0; 48],
+            int_out: [0; 48],
+            float_out: [0.0; 48],
+            bits_out: 0,
+            log: Vec::new(),
+            watchdog: None,
+            digital: 0,
+            busy_polls: 0,
+        }
+    }
 }
 
 #[derive(Default, Clone)]
