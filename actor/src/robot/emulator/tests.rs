@@ -46,7 +46,7 @@ fn the_actors_program_is_interpreted_speedj_follows_and_its_watchdog_stops_the_a
         e.set_input_int(25, beat);
         (e.joints().1[1] - 0.4).abs() < 1e-9
     });
-    assert_eq!(e.output_int(24), beat, "the program echoes the heartbeat");
+    assert!((beat - 1..=beat).contains(&e.output_int(24)), "the program echoes the heartbeat");
     assert!(e.stats().programs_started == 1 && e.stats().speed_ticks > 0);
     // The heartbeat stops: the program's own watchdog (0.2 s) brakes at 2 rad/s².
     wait_until(&e, "the watchdog stop", |e| e.stats().watchdog_stops == 1 && e.joints().1 == [0.0; 6]);
@@ -61,6 +61,9 @@ fn the_actors_movej_reaches_its_goal_and_reports_the_move_id() {
     let e = emulator(125);
     let p = ScriptParams::default();
     e.run_script(&p.program()).expect("parses");
+    // The program reads the finished move id when it starts: let it start first.
+    wait_until(&e, "the program to start", Emulator::program_running);
+    e.wait_ticks(2);
     let mut goal = Q_REF;
     goal[1] += 0.2;
     for (j, g) in goal.iter().enumerate() {

@@ -540,7 +540,7 @@ mod tests {
             ("if x:\n  y = 1\nelse\n", 3, 5, "expected `:`"),
             ("x = 1 2\n", 1, 7, "end of the statement"),
             ("end\n", 1, 1, "without an open block"),
-            ("f(a=1, 2)\n", 1, 9, "positional argument after"),
+            ("f(a=1, 2)\n", 1, 8, "positional argument after"),
             ("def f():\nend\ndef f():\nend\n", 3, 1, "defined twice"),
         ] {
             let e = parse(src).expect_err(src);

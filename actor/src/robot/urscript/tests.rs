@@ -318,7 +318,7 @@ fn runtime_errors_stop_the_program_with_line_and_column() {
         ("x = 1\ny = x + \"a\"\n", 2, 7, "cannot combine int and string"),
         ("l = [1, 2]\nx = l[5]\n", 2, 6, "index 5 out of range"),
         ("x = y\n", 1, 5, "variable `y` is not defined"),
-        ("if 3.5 == \"x\" + 1:\n  sync()\nend\n", 1, 16, "cannot combine string and int"),
+        ("if 3.5 == \"x\" + 1:\n  sync()\nend\n", 1, 15, "cannot combine string and int"),
         ("write_output_integer_register(99, 1)\n", 1, 1, "address 99 out of range"),
         (
             "force_mode(p[0,0,0,0,0,0], [0,0,1,0,0,0], [0,0,0,0,0,0], 2, [0.1,0.1,0.1,0.1,0.1,0.1])\n",
