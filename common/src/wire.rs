@@ -356,7 +356,9 @@ mod tests {
         assert_eq!(offset_of!(RolloutHeader, episode_return_sum), 40);
         assert_eq!(offset_of!(RolloutHeader, bootstrap_obs), 56);
         assert_eq!(offset_of!(RolloutHeader, incarnation), 120);
-        assert_eq!(size_of::<RolloutHeader>(), 136);
+        assert_eq!(offset_of!(RolloutHeader, discarded_transitions), 136);
+        assert_eq!(offset_of!(RolloutHeader, discarded_physics_steps), 144);
+        assert_eq!(size_of::<RolloutHeader>(), 152);
         assert_eq!(size_of::<WeightsHeader>(), 40);
         assert_eq!(offset_of!(WeightsHeader, task), 24);
         assert_eq!(offset_of!(WeightsHeader, version), 16);

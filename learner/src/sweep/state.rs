@@ -235,13 +235,13 @@ impl SweepDir {
         if let Some(holder) = self.holder(&run.run_id) {
             return RunState::Running { holder };
         }
-        if super::is_done(&dir) {
-            if let Some(m) = Marker::read(&dir) {
-                if m.args != run.args {
-                    return RunState::Changed;
-                }
-                return RunState::Done { same_build: m.build.same_as(now), build: m.build, wall_s: m.wall_s };
+        if super::is_done(&dir)
+            && let Some(m) = Marker::read(&dir)
+        {
+            if m.args != run.args {
+                return RunState::Changed;
             }
+            return RunState::Done { same_build: m.build.same_as(now), build: m.build, wall_s: m.wall_s };
         }
         if dir.exists() { RunState::Unfinished } else { RunState::Missing }
     }

@@ -730,9 +730,9 @@ fn step(w: &mut World, cfg: &EmulatorConfig, dt: f64) {
             let goal = kinematics::interpolate_pose(&from, &to, pos);
             match kinematics::inverse(&goal, &w.q, 1e-7, 1e-7) {
                 Some(q) => {
-                    for j in 0..6 {
-                        w.qd[j] = (q[j] - w.q[j]) / dt;
-                        w.q[j] = q[j];
+                    for (j, &qj) in q.iter().enumerate() {
+                        w.qd[j] = (qj - w.q[j]) / dt;
+                        w.q[j] = qj;
                     }
                     w.target_q = q;
                     w.active = Active::MoveL { from, to, t, elapsed };
@@ -751,8 +751,8 @@ fn step(w: &mut World, cfg: &EmulatorConfig, dt: f64) {
         }
         Active::Servo { q, remaining } => {
             let k = (dt / remaining).min(1.0);
-            for j in 0..6 {
-                let d = (q[j] - w.q[j]) * k;
+            for (j, &qj) in q.iter().enumerate() {
+                let d = (qj - w.q[j]) * k;
                 w.q[j] += d;
                 w.qd[j] = d / dt;
             }
@@ -768,13 +768,13 @@ fn step(w: &mut World, cfg: &EmulatorConfig, dt: f64) {
             }
         }
     }
-    for j in 0..6 {
+    for (j, &prev) in qd_prev.iter().enumerate() {
         // Hardware range of every UR5 joint.
         if w.q[j].abs() > 2.0 * std::f64::consts::PI {
             w.q[j] = w.q[j].clamp(-2.0 * std::f64::consts::PI, 2.0 * std::f64::consts::PI);
             w.qd[j] = 0.0;
         }
-        w.qdd[j] = (w.qd[j] - qd_prev[j]) / dt;
+        w.qdd[j] = (w.qd[j] - prev) / dt;
     }
     w.target_qd = w.qd;
     let speed = w.qd.iter().fold(0.0f64, |m, v| m.max(v.abs()));

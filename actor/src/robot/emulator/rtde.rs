@@ -228,10 +228,8 @@ fn apply(w: &mut World, slot: Input, v: Value) -> bool {
         (Input::SliderMask, Value::Uint32(m)) => {
             w.masks.insert("speed_slider_mask", m);
         }
-        (Input::Slider, Value::Double(x)) => {
-            if w.masks.get("speed_slider_mask").is_some_and(|m| m & 1 == 1) {
-                w.speed_slider = x.clamp(0.0, 1.0);
-            }
+        (Input::Slider, Value::Double(x)) if w.masks.get("speed_slider_mask").is_some_and(|m| m & 1 == 1) => {
+            w.speed_slider = x.clamp(0.0, 1.0);
         }
         (Input::Mask(name), Value::Uint8(m)) => {
             w.masks.insert(name, u32::from(m));
@@ -248,10 +246,10 @@ fn apply(w: &mut World, slot: Input, v: Value) -> bool {
             let m = w.masks.get("tool_digital_output_mask").copied().unwrap_or(0) & 0b11;
             w.digital.tool = masked(w.digital.tool, x, m);
         }
-        (Input::Analog(n), Value::Double(x)) => {
-            if w.masks.get("standard_analog_output_mask").is_some_and(|m| m >> n & 1 == 1) {
-                w.analog_out[n] = x;
-            }
+        (Input::Analog(n), Value::Double(x))
+            if w.masks.get("standard_analog_output_mask").is_some_and(|m| m >> n & 1 == 1) =>
+        {
+            w.analog_out[n] = x;
         }
         _ => {}
     }

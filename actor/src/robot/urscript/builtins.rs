@@ -173,13 +173,13 @@ pub fn call(th: &mut Thread, a: &Args) -> Result<Value, Flow> {
         "is_steady" => Ok(Value::Bool(robot.state().qd.iter().all(|v| v.abs() < 1e-4))),
         "set_payload" | "set_payload_mass" | "set_target_payload" => {
             let m = a.num(0, "m", None)?;
-            let cog = match a.get(1, "cog").and_then(|v| match v {
-                Value::List(l) if l.len() == 3 => Some([l[0].num()?, l[1].num()?, l[2].num()?]),
-                _ => None,
-            }) {
-                Some(c) => c,
-                None => [0.0; 3],
-            };
+            let cog = a
+                .get(1, "cog")
+                .and_then(|v| match v {
+                    Value::List(l) if l.len() == 3 => Some([l[0].num()?, l[1].num()?, l[2].num()?]),
+                    _ => None,
+                })
+                .unwrap_or([0.0; 3]);
             robot.set_payload(m, cog);
             Ok(Value::None)
         }

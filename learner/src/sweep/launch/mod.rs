@@ -164,19 +164,19 @@ pub fn run_job(jf: &JobFile, i: usize, launcher: &str, stop: &AtomicBool) -> Res
         return Ok(JobOutcome::Claimed(sd.holder(&job.run_id).unwrap_or_default()));
     };
     let dir = sd.run_dir(&job.run_id);
-    if super::is_done(&dir) {
-        if let Some(m) = Marker::read(&dir) {
-            if m.args == job.args && m.build.same_as(&jf.build) {
-                return Ok(JobOutcome::AlreadyDone);
-            }
-            // A finished run of other flags or another build: the launchers settle these
-            // before submitting, so getting here means the folder changed under us.
-            return Err(format!(
-                "{} holds a finished run of other flags or build {}; not overwriting it (rerun the sweep with --replace)",
-                dir.display(),
-                m.build.short()
-            ));
+    if super::is_done(&dir)
+        && let Some(m) = Marker::read(&dir)
+    {
+        if m.args == job.args && m.build.same_as(&jf.build) {
+            return Ok(JobOutcome::AlreadyDone);
         }
+        // A finished run of other flags or another build: the launchers settle these
+        // before submitting, so getting here means the folder changed under us.
+        return Err(format!(
+            "{} holds a finished run of other flags or build {}; not overwriting it (rerun the sweep with --replace)",
+            dir.display(),
+            m.build.short()
+        ));
     }
     if dir.exists() {
         let to = sd.set_aside(&job.run_id, "failed").map_err(|e| e.to_string())?;
