@@ -288,8 +288,8 @@ fn made_up_share(
             }
             let mut mean = [0f32; MAX_ACT];
             policy.mean(&t.obs[..r.obs_dim], &mut mean);
-            for j in 0..r.act_dim {
-                t.action[j] = mean[j] + 0.5 * (1.3 * x + j as f32).cos();
+            for (j, (a, m)) in t.action[..r.act_dim].iter_mut().zip(&mean).enumerate() {
+                *a = m + 0.5 * (1.3 * x + j as f32).cos();
             }
             t.log_prob = gaussian_log_prob(&t.action[..r.act_dim], &mean[..r.act_dim], policy.log_std());
             t.reward = -0.01 * (x % 7.0);
