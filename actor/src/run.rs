@@ -163,15 +163,20 @@ fn collect_share<'a, E: crate::env::Env>(
             header.discarded_transitions += 1;
             header.discarded_physics_steps += u64::from(step.physics_steps);
             if let Some(e) = end {
-                header.episodes += 1;
-                header.episode_return_sum += e.episode_return;
-                header.episode_length_sum += e.physics_steps;
+                count_episode(header, e);
                 break;
             }
         }
     }
     header.nonfinite_resets = stepper.nonfinite_resets();
     w
+}
+
+/// Adds a finished episode to the share's episode statistics.
+fn count_episode(header: &mut RolloutHeader, e: crate::rollout::EpisodeEnd) {
+    header.episodes += 1;
+    header.episode_return_sum += e.episode_return;
+    header.episode_length_sum += e.physics_steps;
 }
 
 /// What the actor itself counted while writing a share (its own record, [`common::audit`]).
@@ -211,9 +216,7 @@ fn collect<'a, E: crate::env::Env>(
         }
         w.ended = end.is_some();
         if let Some(e) = end {
-            header.episodes += 1;
-            header.episode_return_sum += e.episode_return;
-            header.episode_length_sum += e.physics_steps;
+            count_episode(header, e);
         }
         w.digest.push_transition(&t, r.obs_dim, r.act_dim);
         w.physics_steps += u64::from(t.physics_steps);
