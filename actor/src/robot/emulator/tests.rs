@@ -85,12 +85,22 @@ fn the_actors_movej_reaches_its_goal_and_reports_the_move_id() {
 #[test]
 fn a_runtime_error_stops_the_program_and_the_arm_with_a_log_line() {
     let e = emulator(125);
-    e.run_script("speedj([0, 0, 0, 0, 0, 0.5], 2.0, 0.3)\nx = 1\nnot_a_builtin(x)\n").expect("parses");
+    // A thread starts a 4 s movej of joint 5 over 2 rad; the main thread fails 0.2 s in. The
+    // move must stop with the program, long before its goal.
+    let mut goal = Q_REF;
+    goal[5] += 2.0;
+    let goal = goal.map(|x| x.to_string()).join(", ");
+    e.run_script(&format!(
+        "thread mover():\n  movej([{goal}], t=4.0)\nend\nrun mover()\nsleep(0.2)\nx = 1\nnot_a_builtin(x)\n"
+    ))
+    .expect("parses");
     wait_until(&e, "the program to end", |e| e.stats().program_errors == 1);
     wait_until(&e, "the arm at rest", |e| e.joints().1 == [0.0; 6]);
     assert!(!e.program_running());
+    let moved = e.joints().0[5] - Q_REF[5];
+    assert!(moved > 0.0 && moved < 0.5, "the error stopped the move after {moved} rad of 2");
     let log = e.log().join("\n");
-    assert!(log.contains("line 3:1: unknown function `not_a_builtin`"), "{log}");
+    assert!(log.contains("line 7:1: unknown function `not_a_builtin`"), "{log}");
     // A syntax error runs nothing.
     let err = e.run_script("def f():\n  x = (1\nend\n").expect_err("syntax error");
     assert_eq!((err.line, err.col), (2, 9), "{err}");

@@ -297,7 +297,9 @@ fn state_kinematics_registers_and_messages() {
          write_output_float_register(3, read_input_float_register(25) * 2)\n\
          rtde_set_watchdog(\"input_int_register_24\", 10, \"stop\")\ntextmsg(\"value \", 3)\npopup(\"hello\")\n\
          set_standard_digital_out(3, True)\nwrite_output_boolean_register(5, get_standard_digital_out(3))\n\
-         write_output_float_register(4, sqrt(16) + sin(0) + d2r(180) - atan2(0, -1))\n",
+         write_output_float_register(4, sqrt(16) + sin(0) + d2r(180) - atan2(0, -1))\n\
+         i = 0\nwhile i < 6:\n  write_output_float_register(10 + i, p[i])\n  write_output_float_register(16 + i, t[i])\n  \
+         i = i + 1\nend\n",
         5,
     );
     assert_eq!(o, Some(Outcome::Finished));
@@ -309,6 +311,17 @@ fn state_kinematics_registers_and_messages() {
     assert_eq!(r.log, ["textmsg: value 3", "popup: hello"]);
     assert!(r.bits_out >> 5 & 1 == 1 && r.digital == 1 << 3);
     assert!((r.float_out[4] - 4.0).abs() < 1e-12);
+    // The TCP pose is the forward kinematics of the joints; pose_trans moves 0.1 m along its own
+    // z axis (the rotation matrix's third column), not the base's.
+    let fk = crate::robot::kinematics::forward_pose(&crate::robot::kinematics::Q_REF);
+    let m = crate::robot::kinematics::pose_to_matrix(&fk);
+    for i in 0..6 {
+        assert!((r.float_out[10 + i] - fk[i]).abs() < 1e-9, "tcp pose {i}: {} vs {}", r.float_out[10 + i], fk[i]);
+    }
+    for i in 0..3 {
+        let want = fk[i] + 0.1 * m[(i, 2)];
+        assert!((r.float_out[16 + i] - want).abs() < 1e-9, "pose_trans {i}: {} vs {want}", r.float_out[16 + i]);
+    }
 }
 
 #[test]
