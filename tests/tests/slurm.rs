@@ -213,12 +213,18 @@ fn slurm_sweep_matches_local_and_resubmits_only_what_is_missing() {
     assert!(dir.join("failed").join(format!("{}.1", ids[3])).join("learner.log").is_file());
 }
 
-/// `/dev/shm` objects of run `id` (its iceoryx2 domain).
-fn shm_of(id: &str) -> usize {
+/// `/dev/shm` objects of run `id` (its iceoryx2 domain), by inode.
+fn shm_of(id: &str) -> std::collections::BTreeSet<u64> {
+    use std::os::unix::fs::MetadataExt;
     let prefix = common::wire::shm_prefix(id);
     std::fs::read_dir("/dev/shm")
-        .map(|rd| rd.flatten().filter(|e| e.file_name().to_string_lossy().starts_with(&prefix)).count())
-        .unwrap_or(0)
+        .map(|rd| {
+            rd.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .filter_map(|e| e.metadata().ok().map(|m| m.ino()))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 #[test]
@@ -266,30 +272,48 @@ fn slurm_task_killed_mid_run_is_retried_and_the_sweep_completes() {
     assert!(task.ends_with("_0"), "job index 0 is seed 1: {task}");
     slurm("scancel", &["--signal=KILL", "--full", &task]);
     let killed = Instant::now();
-    while shm_of(&victim) == 0 && killed.elapsed() < Duration::from_secs(5) {
+    while shm_of(&victim).is_empty() && killed.elapsed() < Duration::from_secs(5) {
         std::thread::sleep(Duration::from_millis(20));
     }
     let debris = shm_of(&victim);
 
+    // Once the retry trains (the killed attempt's folder set aside, the fresh one with metrics
+    // rows), none of the killed attempt's shared-memory objects may still exist.
+    let first_attempt = dir.join("failed").join(format!("{victim}.1"));
+    let mut stale_while_retrying = None;
     let start = Instant::now();
     let status = loop {
+        if stale_while_retrying.is_none()
+            && first_attempt.is_dir()
+            && std::fs::read_to_string(&metrics).map(|t| t.lines().count()).unwrap_or(0) > 2
+        {
+            stale_while_retrying = Some(shm_of(&victim).intersection(&debris).count());
+        }
         if let Some(st) = g.0.try_wait().expect("wait") {
             break st;
         }
         assert!(start.elapsed() < LIMIT, "sweep did not finish");
-        std::thread::sleep(Duration::from_millis(100));
+        std::thread::sleep(Duration::from_millis(20));
     };
     let err = std::fs::read_to_string(&log).unwrap_or_default();
     assert!(status.success(), "sweep failed after the kill:\n{err}");
     assert!(err.contains("resubmitting 1 run(s)") && err.contains(&victim), "the killed run was resubmitted:\n{err}");
-    let first = dir.join("failed").join(format!("{victim}.1"));
-    assert!(first.join("learner.log").is_file() && !first.join("done").exists(), "the killed attempt kept, unfinished");
+    assert!(
+        first_attempt.join("learner.log").is_file() && !first_attempt.join("done").exists(),
+        "the killed attempt kept, unfinished"
+    );
     for seed in 1..=2 {
         let id = format!("{name}-tiny-reacher-dt2-default-b200-m20-s{seed}");
         assert!(dir.join("runs").join(&id).join("done").is_file(), "{id} finished:\n{err}");
     }
     let summary = Csv::read(&dir.join("summary.csv"));
     assert_eq!(summary.col("runs"), vec![2.0], "{err}");
-    assert!(debris > 0, "SIGKILL left the killed run's shared memory behind (what the retry must clear)");
-    assert_eq!(shm_of(&victim), 0, "no shared-memory debris after the sweep");
+    assert!(!debris.is_empty(), "SIGKILL left the killed run's shared memory behind (what the retry must clear)");
+    assert_eq!(
+        stale_while_retrying,
+        Some(0),
+        "the retry trained beside the killed attempt's shared memory ({} objects)",
+        debris.len()
+    );
+    assert!(shm_of(&victim).is_empty(), "no shared-memory debris after the sweep");
 }

@@ -85,7 +85,8 @@ pub fn build_of(o: &SweepOptions) -> Result<Build, SweepError> {
 pub fn projection(est: &[f64], nodes: usize, cores: usize, cpus: usize, cap: Option<usize>) -> String {
     let per_node = (cores / cpus.max(1)).max(usize::from(cores > 0 && cpus > cores));
     let slots = (nodes * per_node).min(cap.unwrap_or(usize::MAX)).max(1);
-    let total: f64 = est.iter().sum();
+    // `+ 0.0`: an empty sum is -0.0, which would print as "-0 core-hours".
+    let total: f64 = est.iter().sum::<f64>() + 0.0;
     format!(
         "{} runs, {} of run time; on {nodes} node(s) × {cores} cores at {cpus} cores per run ({slots} at a time): ≈ {} wall, {:.0} core-hours",
         est.len(),
@@ -259,4 +260,18 @@ fn write_outputs(dir: &Path, plan: &Plan, s: &Summary) -> Result<(), SweepError>
         super::state::write_atomic(&dir.join(name), text.as_bytes())?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::projection;
+
+    #[test]
+    fn projection_of_nothing_left_reads_zero_core_hours() {
+        let p = projection(&[], 1, 2, 2, None);
+        assert!(p.starts_with("0 runs, 0s of run time") && p.ends_with(" 0 core-hours"), "{p}");
+        // Two 1800 s runs at 2 cores each on one 2-core node: one at a time, 1 h wall, 2 core-hours.
+        let p = projection(&[1800.0, 1800.0], 1, 2, 2, None);
+        assert!(p.contains("(1 at a time)") && p.ends_with(" 2 core-hours"), "{p}");
+    }
 }
