@@ -1,5 +1,6 @@
 //! The reports `dtppo-bench` writes from `bench/results.json`: `docs/benchmarks.md`, the
-//! speed block of `README.md` and the measured block of `docs/learner-profile.md`.
+//! speed block of `README.md`, the measured block of `docs/learner-profile.md` and the
+//! throughput block of `docs/physics.md`.
 //!
 //! Every speed figure in those files is rendered here from the results file, so the tests at
 //! the bottom can regenerate them from the committed `bench/results.json` and fail when a
@@ -13,8 +14,15 @@ pub const BEGIN: &str = "<!-- bench:begin: written by `make bench` from bench/re
 /// Last line of a generated block.
 pub const END: &str = "<!-- bench:end -->";
 
-/// The documents that hold a generated block, relative to the repository root.
-pub const SPLICED: [&str; 2] = ["README.md", "docs/learner-profile.md"];
+/// The documents that hold a generated block (relative to the repository root), each with
+/// its block rendered from `r`.
+pub fn spliced_blocks(r: &Value) -> [(&'static str, String); 3] {
+    [
+        ("README.md", readme_block(r)),
+        ("docs/learner-profile.md", learner_profile_block(r)),
+        ("docs/physics.md", physics_block(r)),
+    ]
+}
 
 /// Formats a number for a table: whole above 100, else three decimals; `–` when absent.
 fn f(v: &Value) -> String {
@@ -72,9 +80,18 @@ fn learner_row(r: &Value, b: u64) -> Option<&Value> {
     r["learner"].as_array()?.iter().find(|row| row["batch_size"].as_u64() == Some(b))
 }
 
-/// The environment figure for `task` / `actions`, if measured.
+/// The environment figure for `task` / `actions` under the default (geometry) dynamics, if
+/// measured.
 fn env_figure(r: &Value, task: &str, actions: &str) -> Option<f64> {
-    r["env"]["results"].as_array()?.iter().find(|x| x["task"] == task && x["actions"] == actions)?["steps_per_s"]
+    env_figure_of(r, task, "geometry", actions)
+}
+
+/// The environment figure for `task` / `dynamics` / `actions`, if measured (results from
+/// before the `dynamics` switch count as geometry).
+fn env_figure_of(r: &Value, task: &str, dynamics: &str, actions: &str) -> Option<f64> {
+    r["env"]["results"].as_array()?.iter().find(|x| {
+        x["task"] == task && x["actions"] == actions && x["dynamics"].as_str().unwrap_or("geometry") == dynamics
+    })?["steps_per_s"]
         .as_f64()
 }
 
@@ -231,6 +248,27 @@ pub fn readme_block(r: &Value) -> String {
     s
 }
 
+/// Physics throughput targets, one thread, random actions: (task, target).
+const ENV_TARGETS: [(&str, f64); 2] = [("reacher", 200_000.0), ("double-pendulum", 150_000.0)];
+
+/// The throughput block of `docs/physics.md`: `env_bench` per task, dynamics and actions.
+pub fn physics_block(r: &Value) -> String {
+    let mut s = format!("Measured by `make bench` (`env_bench`, median of five runs; {}):\n\n", provenance(r));
+    s += "| task | dynamics | physics steps/s, random actions | with the policy in the loop | target (random) |\n\
+          |---|---|---:|---:|---:|\n";
+    for (task, target) in ENV_TARGETS {
+        for dynamics in ["geometry", "pybullet"] {
+            s += &format!(
+                "| {task} | {dynamics} | {} | {} | {} |\n",
+                kilo(env_figure_of(r, task, dynamics, "random")),
+                kilo(env_figure_of(r, task, dynamics, "policy")),
+                kilo(Some(target)),
+            );
+        }
+    }
+    s
+}
+
 /// Sample-epochs/s targets of the learner: (b, target).
 const LEARNER_TARGETS: [(u64, f64); 2] = [(16000, 300_000.0), (2000, 126_000.0)];
 
@@ -287,8 +325,9 @@ pub fn outside_blocks(doc: &str) -> String {
 }
 
 /// Units that mark a speed figure when a digit comes just before them.
-const SPEED_UNITS: [&str; 11] = [
+const SPEED_UNITS: [&str; 12] = [
     "steps/s",
+    "k/s",
     "sample-epochs/s",
     "MB/s",
     "GB/s",
@@ -346,7 +385,7 @@ mod tests {
             "docs/benchmarks.md is not what bench/results.json gives: rerun `make bench` (or \
              `target/release/dtppo-bench --render-only`), never edit its figures by hand"
         );
-        for (rel, block) in [("README.md", readme_block(&r)), ("docs/learner-profile.md", learner_profile_block(&r))] {
+        for (rel, block) in spliced_blocks(&r) {
             let doc = read(rel);
             let want = splice(&doc, &block).unwrap_or_else(|e| panic!("{rel}: {e}"));
             assert_eq!(
@@ -379,9 +418,18 @@ mod tests {
 
     #[test]
     fn no_speed_figure_outside_a_generated_block() {
-        // docs/benchmarks.md is generated whole; these are the hand-written ones.
-        for rel in ["README.md", "docs/learner-profile.md"] {
-            let found = speed_figures(&outside_blocks(&read(rel)));
+        // docs/benchmarks.md is generated whole; README.md and the rest of docs/ are written
+        // by hand around their generated blocks.
+        let mut docs = vec!["README.md".to_owned(), "ARCHITECTURE.md".to_owned()];
+        for e in std::fs::read_dir(root().join("docs")).expect("docs/").flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.ends_with(".md") && name != "benchmarks.md" {
+                docs.push(format!("docs/{name}"));
+            }
+        }
+        assert!(docs.len() > 5, "{docs:?}");
+        for rel in docs {
+            let found = speed_figures(&outside_blocks(&read(&rel)));
             assert!(found.is_empty(), "{rel}: speed figures no results file backs: {found:#?}");
         }
     }

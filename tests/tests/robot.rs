@@ -180,16 +180,13 @@ fn robot_actor_joins_a_learner_and_keeps_the_arm_in_its_box() {
     let st = wait_exit(&mut actor, "robot actor");
     assert!(st.success(), "robot actor failed:\n{}", read(&log));
 
-    // The learner took the robot's shares like any actor's.
+    // The learner trained on exactly what the robot actor recorded sending: three shares of
+    // 100 that continue without gaps, every transition as written (digests), nothing stale.
     let dir = s.run_dir();
-    let audit = Csv::read(&dir.join("batches.csv"));
-    assert_eq!(audit.rows.len(), 3, "one share per update");
-    assert!(audit.col("len").iter().all(|&l| l == 100.0));
-    let (first, last) = (audit.col("first_index"), audit.col("last_index"));
-    for u in 0..3 {
-        assert_eq!(first[u], (u * 100) as f64, "shares continue without gaps");
-        assert_eq!(last[u], (u * 100 + 99) as f64);
-    }
+    let a = dtppo_tests::audit_run(&dir, 1, 100);
+    assert!(a.clean(), "{:#?}", a.problems);
+    assert_eq!((a.updates, a.matched_shares, a.transitions), (3, 3, 300), "{a:?}");
+    assert_eq!((a.incarnations, a.stopped), (1, 1), "one robot actor process, stopped by the learner: {a:?}");
     assert!(Csv::read(&dir.join("metrics.csv")).col("rejected_samples").iter().all(|&r| r == 0.0));
 
     // Whole episodes of 25 agent steps, paced at δt = 40 ms, with the safety layer at work.
@@ -252,7 +249,10 @@ fn restarting_the_emulator_mid_run_is_survived() {
     let text = read(&log);
     assert!(text.contains("connection lost") && text.contains("reconnected"), "{text}");
     assert!(emu.stat("programs_started") >= 1.0, "the program was uploaded again");
-    assert_eq!(Csv::read(&s.run_dir().join("batches.csv")).rows.len(), 4);
+    // Across the reconnect the learner trained on exactly what the actor recorded sending.
+    let a = dtppo_tests::audit_run(&s.run_dir(), 1, 100);
+    assert!(a.clean(), "{:#?}", a.problems);
+    assert_eq!((a.updates, a.matched_shares, a.transitions), (4, 4, 400), "{a:?}");
 }
 
 #[test]

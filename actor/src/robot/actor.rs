@@ -18,6 +18,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use common::audit::{SentLine, SentLog, SentShare};
 use common::config::{Resolved, Task, actor_seed};
 use common::policy::{FlatPolicy, PolicyShape};
 use common::wire::{
@@ -633,6 +634,10 @@ struct Session {
     pstops_total: u64,
     log: std::fs::File,
     log_path: PathBuf,
+    /// This process's id in the rollout headers and its record of every share it sent
+    /// (`sent/`, [`common::audit`]), as the simulated actors keep one.
+    incarnation: u64,
+    sent: SentLog,
 }
 
 /// Runs the robot actor until the learner stops the run, a signal arrives, or an error.
@@ -661,6 +666,11 @@ pub fn run_robot(args: &RobotArgs) -> Result<RobotExit, RobotError> {
         .append(true)
         .open(&log_path)
         .map_err(|source| RobotError::Io { path: log_path.clone(), source })?;
+    let incarnation = crate::run::incarnation_id();
+    let sent = SentLog::create(&args.run_dir, args.actor_id, incarnation).map_err(|source| RobotError::Io {
+        path: common::audit::sent_path(&args.run_dir, args.actor_id, incarnation),
+        source,
+    })?;
     let robot = Robot::connect(&args.robot)?;
     tracing::info!(
         actor = args.actor_id,
@@ -687,10 +697,15 @@ pub fn run_robot(args: &RobotArgs) -> Result<RobotExit, RobotError> {
         pstops_total: 0,
         log,
         log_path,
+        incarnation,
+        sent,
     };
     let exit = s.run(share);
     // The arm stops on every way out (Drop of Robot also does this).
     s.robot.stop_now();
+    if let Ok(RobotExit::Stopped) = exit {
+        s.record(&SentLine::Stopped)?;
+    }
     exit
 }
 
@@ -712,6 +727,7 @@ impl Session {
                 len: share as u32,
                 obs_dim: OBS_DIM as u32,
                 act_dim: ACT_DIM as u32,
+                incarnation: self.incarnation,
                 ..RolloutHeader::default()
             };
             let mut written = 0usize;
@@ -745,11 +761,29 @@ impl Session {
             *sample.user_header_mut() = header;
             // SAFETY: `episode` wrote slots 0..share (written reached share) before this point.
             let sample = unsafe { sample.assume_init() };
+            // Recorded before sending, from the slots as written: what the learner may train on.
+            let ts = sample.payload();
+            self.record(&SentLine::Share(SentShare {
+                policy_version: self.version,
+                first_index: ts.first().map_or(0, |t| t.index),
+                last_index: ts.last().map_or(0, |t| t.index),
+                len: ts.len() as u64,
+                physics_steps: ts.iter().map(|t| u64::from(t.physics_steps)).sum(),
+                discarded: header.discarded_transitions,
+                discarded_physics_steps: header.discarded_physics_steps,
+                episodes: u64::from(header.episodes),
+                digest: common::audit::share_digest(ts, &header.bootstrap_obs[..OBS_DIM], OBS_DIM, ACT_DIM),
+            }))?;
             sample.send().map_err(|e| ipc("rollout send")(&e))?;
             self.ports.rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
             tracing::info!(version = self.version, share, "share sent; waiting for new weights during the reset");
             reset = Reset::begin();
         }
+    }
+
+    /// Appends `line` to this process's record of what it sent.
+    fn record(&mut self, line: &SentLine) -> Result<(), RobotError> {
+        self.sent.write(line).map_err(|source| RobotError::Io { path: self.sent.path().to_owned(), source })
     }
 
     /// Drains the weights service: the newest version above ours, or the stop flag.

@@ -538,14 +538,13 @@ fn load_average() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
 }
 
-/// Writes docs/benchmarks.md and the generated blocks of README.md and docs/learner-profile.md
+/// Writes docs/benchmarks.md and the generated blocks of [`bench_report::spliced_blocks`]
 /// from `results`.
 fn render(root: &Path, results: &Value) -> Result<(), String> {
     let md = bench_report::benchmarks_md(results);
     let path = root.join("docs/benchmarks.md");
     write_bytes_atomic(&path, md.as_bytes()).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-    let blocks = [bench_report::readme_block(results), bench_report::learner_profile_block(results)];
-    for (rel, block) in bench_report::SPLICED.iter().zip(blocks) {
+    for (rel, block) in bench_report::spliced_blocks(results) {
         let path = root.join(rel);
         let doc = std::fs::read_to_string(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
         let new = bench_report::splice(&doc, &block).map_err(|e| format!("{}: {e}", path.display()))?;
