@@ -166,6 +166,19 @@ fn slurm_sweep_matches_local_and_resubmits_only_what_is_missing() {
     let jobs = array_jobs(&dir);
     assert_eq!(task_outputs(&dir, &jobs[0]), vec![0, 1, 2, 3], "Slurm ran four array tasks");
 
+    // A task runs only under the build that submitted it: job 0 started by a copy of the
+    // submitting learner with one byte appended (another build, elsewhere) is refused.
+    let other = s.runs_dir.join("learner-copy");
+    let mut bytes = std::fs::read(LEARNER).expect("learner binary");
+    bytes.push(0);
+    std::fs::write(&other, bytes).expect("copy");
+    std::process::Command::new("chmod").arg("+x").arg(&other).status().expect("chmod");
+    let mut c = Command::new(&other);
+    c.args(["sweep", "task", "--index", "0", "--dir"]).arg(&dir);
+    let o = run_bounded(c, LIMIT);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("the sweep was submitted by"), "another build's task ran:\n{err}");
+
     let o = run_bounded(sweep_cmd(&spec, &out_l, &["--jobs", "2"]), LIMIT);
     assert!(o.status.success(), "local sweep failed:\n{}", String::from_utf8_lossy(&o.stderr));
     let mut ids = Vec::new();
