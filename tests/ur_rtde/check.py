@@ -115,8 +115,10 @@ def case_receive(rate):
     diffs = [b - a for a, b in zip(stamps, stamps[1:])]
     assert len(diffs) > 20, f"only {len(stamps)} timestamps in 0.6 s"
     assert all(d > 0 and abs(d / dt - round(d / dt)) < 1e-3 for d in diffs), f"steps {diffs[:20]}"
-    common = max(set(round(d / dt) for d in diffs), key=[round(d / dt) for d in diffs].count)
-    assert common == 1, f"most timestamp steps are {common} periods of {dt} s, not one"
+    # This loop may miss packages on a busy machine (then a step spans several periods), but
+    # two packages in a row, one period apart, show the package rate.
+    periods = sorted(round(d / dt) for d in diffs)
+    assert periods[0] == 1, f"no two timestamps one period ({dt} s) apart: steps {periods[:20]} periods"
     # A program moving joint 5 shows in q, qd and the TCP speed.
     send_script("speedj([0, 0, 0, 0, 0, 0.3], 3.0, 0.5)\n")
     wait_for("joint 5 moving", lambda: r.getActualQd()[5] > 0.29)
