@@ -99,11 +99,13 @@ impl Quantity {
         Quantity { name: name.into(), value: Est { mean: n as f64, se: f64::NAN } }
     }
 
-    /// `+1.2 ± 0.3 (z +4.0)`, or the bare count.
+    /// `+1.2 ± 0.3 (z +4.0)`, a bare count, or a value without a standard error to 0.1.
     pub fn show(&self) -> String {
         let v = self.value;
-        if v.se.is_nan() {
-            format!("{}", v.mean)
+        if v.se.is_nan() && v.mean.fract() == 0.0 {
+            format!("{:.0}", v.mean)
+        } else if v.se.is_nan() {
+            format!("{:.1}", v.mean)
         } else if self.name.contains(" − ") {
             format!("{:+.1} ± {:.1} (z {:+.1})", v.mean, v.se, v.z())
         } else {
@@ -423,5 +425,14 @@ mod tests {
         let auc = claim5(Some(&Figure { cells, curves: None })).expect("computes");
         assert!(auc.measure.contains("area under the curve"));
         assert_eq!(auc.word, Word::NotSupported, "equal areas: no difference");
+    }
+
+    #[test]
+    fn quantities_show_counts_whole_and_other_values_to_a_tenth() {
+        let q = |mean: f64, se: f64, name: &str| Quantity::est(name, Est { mean, se }).show();
+        assert_eq!(q(60.0, f64::NAN, "pairs"), "60");
+        assert_eq!(q(4924.358145230017, f64::NAN, "default: spread across δt"), "4924.4");
+        assert_eq!(q(3.64, 1.61, "a − b"), "+3.6 ± 1.6 (z +2.3)");
+        assert_eq!(q(948.91, 43.8, "worst"), "948.9 ± 43.8");
     }
 }
