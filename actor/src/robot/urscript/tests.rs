@@ -315,8 +315,8 @@ fn state_kinematics_registers_and_messages() {
     // z axis (the rotation matrix's third column), not the base's.
     let fk = crate::robot::kinematics::forward_pose(&crate::robot::kinematics::Q_REF);
     let m = crate::robot::kinematics::pose_to_matrix(&fk);
-    for i in 0..6 {
-        assert!((r.float_out[10 + i] - fk[i]).abs() < 1e-9, "tcp pose {i}: {} vs {}", r.float_out[10 + i], fk[i]);
+    for (i, want) in fk.iter().enumerate() {
+        assert!((r.float_out[10 + i] - want).abs() < 1e-9, "tcp pose {i}: {} vs {want}", r.float_out[10 + i]);
     }
     for i in 0..3 {
         let want = fk[i] + 0.1 * m[(i, 2)];
