@@ -8,6 +8,17 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+/// Writes `to`: a copy of the executable `from` with one byte appended, so it runs the same
+/// but is another build (its digest differs). Returns `to`.
+pub fn another_build(from: &str, to: PathBuf) -> PathBuf {
+    let mut bytes = std::fs::read(from).unwrap_or_else(|e| panic!("cannot read {from}: {e}"));
+    bytes.push(0);
+    std::fs::write(&to, bytes).expect("the copy should be writable");
+    let status = std::process::Command::new("chmod").arg("+x").arg(&to).status().expect("chmod runs");
+    assert!(status.success(), "chmod +x {}", to.display());
+    to
+}
+
 /// The repository root (for `configs/`).
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ should sit in the repository root").to_owned()

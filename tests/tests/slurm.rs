@@ -168,11 +168,7 @@ fn slurm_sweep_matches_local_and_resubmits_only_what_is_missing() {
 
     // A task runs only under the build that submitted it: job 0 started by a copy of the
     // submitting learner with one byte appended (another build, elsewhere) is refused.
-    let other = s.runs_dir.join("learner-copy");
-    let mut bytes = std::fs::read(LEARNER).expect("learner binary");
-    bytes.push(0);
-    std::fs::write(&other, bytes).expect("copy");
-    std::process::Command::new("chmod").arg("+x").arg(&other).status().expect("chmod");
+    let other = dtppo_tests::another_build(LEARNER, s.runs_dir.join("learner-copy"));
     let mut c = Command::new(&other);
     c.args(["sweep", "task", "--index", "0", "--dir"]).arg(&dir);
     let o = run_bounded(c, LIMIT);

@@ -223,11 +223,7 @@ fn sweep_rerun_refuses_mixed_builds_and_keeps_finished_runs() {
     let checkpoint = std::fs::read(run.join("checkpoint.json")).expect("checkpoint");
 
     // Another build: refused, nothing touched.
-    let other = s.runs_dir.join("actor-copy");
-    let mut bytes = std::fs::read(ACTOR).expect("actor binary");
-    bytes.push(0);
-    std::fs::write(&other, bytes).expect("copy");
-    std::process::Command::new("chmod").arg("+x").arg(&other).status().expect("chmod");
+    let other = dtppo_tests::another_build(ACTOR, s.runs_dir.join("actor-copy"));
     let (ok, err) = go(&other, &[]);
     assert!(!ok && err.contains("another build") && err.contains("--allow-mixed-builds"), "{err}");
     assert_eq!(std::fs::read(run.join("checkpoint.json")).expect("checkpoint"), checkpoint, "finished run kept");
