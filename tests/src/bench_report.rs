@@ -137,10 +137,11 @@ pub fn benchmarks_md(r: &Value) -> String {
     s += &format!("{}.\n\n", t["what"].as_str().unwrap_or(""));
     s += &format!(
         "Bytes per transition: {} written in place into shared memory (the whole `Transition`), {} copied \
-         into the batch, {} more read (flags, physics steps).\n\n",
+         into the batch, {} more read without a copy ({}).\n\n",
         whole(&t["bytes_written_per_transition"]),
         whole(&t["bytes_copied_per_transition"]),
-        whole(&t["bytes_read_only_per_transition"])
+        whole(&t["bytes_read_only_per_transition"]),
+        t["read_only_fields"].as_str().unwrap_or("flags, physics steps")
     );
     s += "| δt (ms) | transitions | written B | copied B | latency µs | written MB/s | copied MB/s |\n\
           |---|---|---|---|---|---|---|\n";

@@ -18,6 +18,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape};
 use common::wire::{Ipc, Transition};
+use dtppo_tests::transport::{self, BenchHeader};
 use dtppo_tests::{arg, bench_report};
 use iceoryx2::prelude::*;
 use learner::checkpoint::write_bytes_atomic;
@@ -40,22 +41,8 @@ fn stats(xs: &mut [f64]) -> Value {
     json!({"median": median, "min": xs[0], "max": xs[n - 1], "n": n})
 }
 
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-struct BenchHeader {
-    sent_ns: u64,
-    seq: u64,
-}
-
-/// Observation and action sizes of the Reacher (what the learner copies per transition).
-const OBS_DIM: usize = 9;
-const ACT_DIM: usize = 2;
-
-/// Bytes the learner copies out of one transition into its batch: observation, action,
-/// log-prob, reward (train.rs's assemble; `final_obs` only after a cut-off, not here).
-const COPIED_PER_TRANSITION: usize = (OBS_DIM + ACT_DIM + 2) * std::mem::size_of::<f32>();
-/// Bytes it reads without copying: flags and physics steps.
-const READ_ONLY_PER_TRANSITION: usize = 2 * std::mem::size_of::<u32>();
+/// Bytes it reads without copying: physics steps.
+const READ_ONLY_PER_TRANSITION: usize = std::mem::size_of::<u32>();
 
 /// Child role: publish `reps` rollouts of `len` transitions on the bench service. The clock
 /// starts before the loan: loan, write every transition in place as the actor does (the
@@ -90,27 +77,9 @@ fn transport_publisher(tag: &str, len: usize, reps: usize) {
     let ready_notifier = ready.notifier_builder().create().expect("ready notifier");
     // The parent created its subscriber and listeners before starting this child.
     std::thread::sleep(Duration::from_millis(50));
-    let mut obs = [0f32; common::wire::MAX_OBS];
+    let mut clock = now_ns;
     for seq in 0..reps {
-        let started = now_ns();
-        let mut sample = publisher.loan_slice_uninit(len).expect("loan");
-        for (i, slot) in sample.payload_mut().iter_mut().enumerate() {
-            obs[0] = i as f32;
-            let mut t = Transition {
-                index: i as u64,
-                reward: 1.0,
-                log_prob: -1.0,
-                physics_steps: 8,
-                obs,
-                ..Transition::default()
-            };
-            t.action[..ACT_DIM].copy_from_slice(&[0.5, -0.5]);
-            slot.write(t);
-        }
-        // SAFETY: every element was written above.
-        let mut sample = unsafe { sample.assume_init() };
-        *sample.user_header_mut() = BenchHeader { sent_ns: started, seq: seq as u64 };
-        sample.send().expect("send");
+        transport::send_rollout(&publisher, len, seq as u64, &mut clock).expect("rollout");
         ready_notifier.notify().expect("notify");
         // One rollout in flight at a time, like synchronous training.
         let _ = ack_listener.timed_wait(|_| {}, Duration::from_secs(5));
@@ -120,6 +89,7 @@ fn transport_publisher(tag: &str, len: usize, reps: usize) {
 /// Transport: actor loan → learner has the transitions in its batch buffers.
 fn bench_transport(self_exe: &Path, reps: usize) -> Value {
     let mut rows = Vec::new();
+    let mut copied_sizes = Vec::new();
     for dt in DTS {
         let b = common::hparams::scale(
             &common::hparams::BaseHyperParams { batch_size: 2000, minibatch_size: 50, gamma: 0.99, gae_lambda: 0.95 },
@@ -159,44 +129,29 @@ fn bench_transport(self_exe: &Path, reps: usize) -> Value {
             .spawn()
             .expect("child");
         let mut lat_us = Vec::new();
-        // The learner's batch buffers, as train.rs's assemble fills them.
-        let mut batch_obs: Vec<f32> = Vec::with_capacity(len * OBS_DIM);
-        let mut batch_act: Vec<f32> = Vec::with_capacity(len * ACT_DIM);
-        let mut batch_lp: Vec<f32> = Vec::with_capacity(len);
-        let mut rewards: Vec<f32> = Vec::with_capacity(len);
-        let mut ends: Vec<u8> = Vec::with_capacity(len);
-        let mut physics = 0u64;
+        let mut batch = transport::BatchBuffers::default();
+        let mut copied_per_transition = Vec::new();
         let start = Instant::now();
         while lat_us.len() < reps && start.elapsed() < Duration::from_secs(60) {
             let _ = ready_listener.timed_wait(|_| {}, Duration::from_millis(100));
-            while let Some(s) = sub.receive().expect("receive") {
-                for v in [&mut batch_obs, &mut batch_act, &mut batch_lp, &mut rewards] {
-                    v.clear();
-                }
-                ends.clear();
-                for t in s.payload() {
-                    batch_obs.extend_from_slice(&t.obs[..OBS_DIM]);
-                    batch_act.extend_from_slice(&t.action[..ACT_DIM]);
-                    batch_lp.push(t.log_prob);
-                    rewards.push(t.reward);
-                    physics += u64::from(t.physics_steps);
-                    ends.push(u8::from(t.terminated()) | (u8::from(t.truncated()) << 1));
-                }
-                let done = now_ns();
-                // Everything arrived, in order, into the batch.
-                assert!(
-                    batch_lp.len() == len && batch_obs.chunks_exact(OBS_DIM).enumerate().all(|(i, o)| o[0] == i as f32),
-                    "transport: the batch does not hold the {len} transitions sent"
-                );
-                lat_us.push((done.saturating_sub(s.user_header().sent_ns)) as f64 / 1000.0);
-                drop(s);
+            while let Some(r) = transport::receive_rollout(&sub, &mut batch, &mut |_| now_ns()).expect("transport") {
+                assert_eq!(r.transitions, len, "transport: a rollout of {} transitions, not {len}", r.transitions);
+                lat_us.push(r.latency_ns as f64 / 1000.0);
+                copied_per_transition.push(batch.bytes_held() / len);
                 ack_notifier.notify().expect("ack");
             }
         }
-        std::hint::black_box((&rewards, &ends, physics));
+        std::hint::black_box(&batch);
         let _ = child.wait();
+        // Bytes the batch buffers received (the same for every rollout of one length).
+        let per_transition = copied_per_transition.first().copied().unwrap_or(0);
+        assert!(
+            copied_per_transition.iter().all(|&c| c == per_transition),
+            "transport: rollouts copied different sizes"
+        );
+        copied_sizes.push(per_transition);
         let written = (len * std::mem::size_of::<Transition>()) as f64;
-        let copied = (len * COPIED_PER_TRANSITION) as f64;
+        let copied = (len * per_transition) as f64;
         let med = stats(&mut lat_us);
         let median_s = med["median"].as_f64().unwrap_or(f64::NAN) * 1e-6;
         rows.push(json!({
@@ -205,10 +160,11 @@ fn bench_transport(self_exe: &Path, reps: usize) -> Value {
         }));
     }
     json!({
-        "what": "one actor's share (b_δt/2 transitions, Reacher, 2 actors) from before the loan to the learner's batch buffers: loan, write every transition in place, send, event, receive, copy observation, action, log-prob and reward into the batch",
+        "what": "one actor's share (b_δt/2 transitions, Reacher, 2 actors) from before the loan to the learner's batch buffers: loan, write every transition in place, send, event, receive, copy observation, action, log-prob, reward and flags into the batch (tests/src/transport.rs)",
         "bytes_written_per_transition": std::mem::size_of::<Transition>(),
-        "bytes_copied_per_transition": COPIED_PER_TRANSITION,
+        "bytes_copied_per_transition": copied_sizes.first().copied().unwrap_or(0),
         "bytes_read_only_per_transition": READ_ONLY_PER_TRANSITION,
+        "read_only_fields": "physics steps",
         "rows": rows,
     })
 }
