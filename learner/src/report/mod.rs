@@ -179,6 +179,24 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
     if !missing.is_empty() {
         let _ = writeln!(p, "- Not comparable yet (a preset not run): claims {}.", missing.join(", "));
     }
+    p += "\n## Where the faithful experiment differs from the paper\n\n";
+    let differs: Vec<String> = CLAIMS
+        .iter()
+        .zip(&all)
+        .filter(|(_, [f, _])| !matches!(f.word, Word::Supported | Word::NotRun))
+        .map(|(c, [f, _])| format!("claim {} ({})", c.id, f.word.text()))
+        .collect();
+    let faithful_run = all.iter().filter(|[f, _]| f.word != Word::NotRun).count();
+    if differs.is_empty() {
+        let _ = writeln!(p, "- Every faithful verdict run so far ({faithful_run}) agrees with the paper.");
+    } else {
+        let _ = writeln!(
+            p,
+            "- {} of the {faithful_run} faithful verdicts run so far differ from the paper: {}.",
+            differs.len(),
+            differs.join(", ")
+        );
+    }
     p += "\nWhere a faithful verdict still differs from the paper's claim, the engine is not the \
           explanation any more: the remaining differences are the quick scale (seeds, budget, the batch-time \
           grid) and rapier's integrator against Bullet's (docs/physics.md).\n";
