@@ -87,12 +87,14 @@ pub fn projection(est: &[f64], nodes: usize, cores: usize, cpus: usize, cap: Opt
     let slots = (nodes * per_node).min(cap.unwrap_or(usize::MAX)).max(1);
     // `+ 0.0`: an empty sum is -0.0, which would print as "-0 core-hours".
     let total: f64 = est.iter().sum::<f64>() + 0.0;
+    let core_hours = total * cpus as f64 / 3600.0;
+    // A small sweep's half core-hour would round to "0".
+    let core_hours = if core_hours < 10.0 { format!("{core_hours:.1}") } else { format!("{core_hours:.0}") };
     format!(
-        "{} runs, {} of run time; on {nodes} node(s) × {cores} cores at {cpus} cores per run ({slots} at a time): ≈ {} wall, {:.0} core-hours",
+        "{} runs, {} of run time; on {nodes} node(s) × {cores} cores at {cpus} cores per run ({slots} at a time): ≈ {} wall, {core_hours} core-hours",
         est.len(),
         fmt_duration(total),
         fmt_duration(makespan_s(est, slots)),
-        total * cpus as f64 / 3600.0
     )
 }
 
@@ -269,9 +271,12 @@ mod tests {
     #[test]
     fn projection_of_nothing_left_reads_zero_core_hours() {
         let p = projection(&[], 1, 2, 2, None);
-        assert!(p.starts_with("0 runs, 0s of run time") && p.ends_with(" 0 core-hours"), "{p}");
+        assert!(p.starts_with("0 runs, 0s of run time") && p.ends_with(" 0.0 core-hours"), "{p}");
         // Two 1800 s runs at 2 cores each on one 2-core node: one at a time, 1 h wall, 2 core-hours.
         let p = projection(&[1800.0, 1800.0], 1, 2, 2, None);
-        assert!(p.contains("(1 at a time)") && p.ends_with(" 2 core-hours"), "{p}");
+        assert!(p.contains("(1 at a time)") && p.ends_with(" 2.0 core-hours"), "{p}");
+        // 864 s at 2 cores is 0.48 core-hours, not "0"; 100 h stays whole.
+        assert!(projection(&[864.0], 1, 2, 2, None).ends_with(" 0.5 core-hours"));
+        assert!(projection(&[180_000.0], 1, 2, 2, None).ends_with(" 100 core-hours"));
     }
 }
