@@ -28,6 +28,22 @@ pub type RolloutPublisher = Publisher<Ipc, [Transition], BenchHeader>;
 /// Subscriber of benchmark rollouts.
 pub type RolloutSubscriber = Subscriber<Ipc, [Transition], BenchHeader>;
 
+/// Opens (or creates) the benchmark's rollout service `tag`, as both halves use it: blocking
+/// (no safe overflow), two rollouts buffered per subscriber.
+pub fn open_rollout_service(
+    node: &Node<Ipc>,
+    tag: &str,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [Transition], BenchHeader>, String> {
+    let name = ServiceName::new(tag).map_err(|e| format!("service name {tag:?}: {e:?}"))?;
+    node.service_builder(&name)
+        .publish_subscribe::<[Transition]>()
+        .user_header::<BenchHeader>()
+        .enable_safe_overflow(false)
+        .subscriber_max_buffer_size(2)
+        .open_or_create()
+        .map_err(|e| format!("rollout service {tag:?}: {e:?}"))
+}
+
 /// Reads the clock, then loans a sample of `len` transitions, writes every transition in
 /// place (the whole struct, as the actor does), stamps the clock reading and sends it.
 pub fn send_rollout(
@@ -145,13 +161,7 @@ mod tests {
 
     fn ports(tag: &str, len: usize) -> (Node<Ipc>, RolloutPublisher, RolloutSubscriber) {
         let node = NodeBuilder::new().create::<Ipc>().expect("node");
-        let svc = node
-            .service_builder(&ServiceName::new(tag).expect("name"))
-            .publish_subscribe::<[Transition]>()
-            .user_header::<BenchHeader>()
-            .subscriber_max_buffer_size(2)
-            .open_or_create()
-            .expect("service");
+        let svc = open_rollout_service(&node, tag).expect("service");
         // One loan at a time: a probe loan fails exactly while the rollout's sample is out.
         let publisher =
             svc.publisher_builder().initial_max_slice_len(len).max_loaned_samples(1).create().expect("publisher");

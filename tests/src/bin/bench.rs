@@ -49,14 +49,7 @@ const READ_ONLY_PER_TRANSITION: usize = std::mem::size_of::<u32>();
 /// whole struct), send, notify.
 fn transport_publisher(tag: &str, len: usize, reps: usize) {
     let node = NodeBuilder::new().create::<Ipc>().expect("node");
-    let svc = node
-        .service_builder(&ServiceName::new(tag).expect("name"))
-        .publish_subscribe::<[Transition]>()
-        .user_header::<BenchHeader>()
-        .enable_safe_overflow(false)
-        .subscriber_max_buffer_size(2)
-        .open_or_create()
-        .expect("bench service");
+    let svc = transport::open_rollout_service(&node, tag).expect("bench service");
     let publisher = svc
         .publisher_builder()
         .initial_max_slice_len(len)
@@ -102,14 +95,7 @@ fn bench_transport(self_exe: &Path, reps: usize) -> Value {
         let len = b / 2;
         let tag = format!("dtppo-bench/transport/{}/{dt}", std::process::id());
         let node = NodeBuilder::new().create::<Ipc>().expect("node");
-        let svc = node
-            .service_builder(&ServiceName::new(&tag).expect("name"))
-            .publish_subscribe::<[Transition]>()
-            .user_header::<BenchHeader>()
-            .enable_safe_overflow(false)
-            .subscriber_max_buffer_size(2)
-            .open_or_create()
-            .expect("bench service");
+        let svc = transport::open_rollout_service(&node, &tag).expect("bench service");
         let sub = svc.subscriber_builder().create().expect("subscriber");
         let ack = node
             .service_builder(&ServiceName::new(&format!("{tag}/ack")).expect("name"))
