@@ -65,6 +65,12 @@ def wait_for(what, ok, timeout=30.0):
         time.sleep(0.01)
 
 
+def wait_controller_s(r, seconds):
+    """Waits until the controller's own clock (the RTDE timestamp) has advanced by `seconds`."""
+    start = r.getTimestamp()
+    wait_for(f"{seconds} s of controller time", lambda: r.getTimestamp() - start >= seconds)
+
+
 def send_script(text, port=30002):
     with socket.create_connection((HOST, port), timeout=10) as s:
         s.sendall(text.encode())
@@ -235,7 +241,9 @@ def case_control(rate):
     q0 = r.getActualQ()
     assert c.speedJ([0.2, 0, 0, 0, 0, 0], 1.0, 0.0)
     wait_for("joint 0 at 0.2 rad/s", lambda: abs(r.getActualQd()[0] - 0.2) < 1e-6)
-    time.sleep(0.3)
+    # 0.3 s on the controller's clock, not this process's: on a busy machine the emulator's
+    # ticks run late, and a wall-clock sleep then spans fewer of them.
+    wait_controller_s(r, 0.3)
     c.speedStop(2.0)
     wait_for("the arm at rest", lambda: r.getActualQd() == [0.0] * 6)
     moved = r.getActualQ()[0] - q0[0]
