@@ -264,6 +264,12 @@ def case_control(rate):
     goal[3] -= 0.2
     goal[5] += 0.4
     assert c.moveJ(goal, 1.0, 1.4)
+    # Blocking: it returns at the end of the motion, not at its start 0.4 rad away. This
+    # receive interface is a connection of its own, so on a busy machine its newest package
+    # can be a few ticks older than the one the control interface saw the motion end in.
+    q = r.getActualQ()
+    assert close(q, goal, 0.05), f"moveJ returned with the arm at {q}, goal {goal}"
+    wait_for("the arm at rest at the goal", lambda: close(r.getActualQ(), goal, 1e-6) and r.getActualQd() == [0.0] * 6)
     q = r.getActualQ()
     assert close(q, goal, 1e-6), f"moveJ ended at {q}, goal {goal}"
     assert close(r.getActualTCPPose(), flange_pose(goal), 1e-6)
