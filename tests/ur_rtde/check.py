@@ -110,21 +110,26 @@ def case_receive(rate):
     assert all(20.0 < t < 60.0 for t in r.getJointTemperatures())
     assert 40.0 < r.getActualMainVoltage() < 56.0
     # The timestamp advances one control period per package: 8 ms on a CB3, 2 ms on an e-Series.
-    stamps = []
-    end = time.monotonic() + 0.6
-    while time.monotonic() < end:
-        t = r.getTimestamp()
-        if not stamps or t != stamps[-1]:
-            stamps.append(t)
-        time.sleep(0.0005)
+    # This loop may miss packages on a busy machine (then a step spans several periods), so it
+    # samples 0.3 s windows until it has 20 steps and one of them spans two packages in a row,
+    # one period apart (10 s at most): a stream at another rate never shows that step.
     dt = 1.0 / rate
-    diffs = [b - a for a, b in zip(stamps, stamps[1:])]
-    assert len(diffs) > 20, f"only {len(stamps)} timestamps in 0.6 s"
+    stamps, diffs, periods = [], [], []
+    deadline = time.monotonic() + 10.0
+    while (len(diffs) <= 20 or periods[0] != 1) and time.monotonic() < deadline:
+        window = []
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            t = r.getTimestamp()
+            if not window or t != window[-1]:
+                window.append(t)
+            time.sleep(0.0005)
+        stamps += window
+        diffs += [b - a for a, b in zip(window, window[1:])]
+        periods = sorted(round(d / dt) for d in diffs)
+    assert len(diffs) > 20, f"only {len(stamps)} timestamps"
     assert all(d > 0 and abs(d / dt - round(d / dt)) < 1e-3 for d in diffs), f"steps {diffs[:20]}"
-    # This loop may miss packages on a busy machine (then a step spans several periods), but
-    # two packages in a row, one period apart, show the package rate.
-    periods = sorted(round(d / dt) for d in diffs)
-    assert periods[0] == 1, f"no two timestamps one period ({dt} s) apart: steps {periods[:20]} periods"
+    assert periods[0] == 1, f"no two timestamps one period ({dt} s) apart in 10 s: steps {periods[:20]} periods"
     # A program moving joint 5 shows in q, qd and the TCP speed.
     send_script("speedj([0, 0, 0, 0, 0, 0.3], 3.0, 0.5)\n")
     wait_for("joint 5 moving", lambda: r.getActualQd()[5] > 0.29)
