@@ -405,7 +405,7 @@ fn each_malformed_sample_is_refused_under_its_own_reason_without_harm() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    let _actors: Vec<dtppo_tests::Guard> = (0..2)
+    let mut actors: Vec<dtppo_tests::Guard> = (0..2)
         .map(|a| {
             let mut c = std::process::Command::new(crate::ACTOR);
             c.args([
@@ -434,6 +434,18 @@ fn each_malformed_sample_is_refused_under_its_own_reason_without_harm() {
     // Keep the publisher (its samples live in its data segment) until the run ends.
     drop(publisher);
     assert!(status.success(), "the learner survived malformed samples: {}", tail(&log, 20));
+    // The actors record `stopped` when they see the learner's stop, which can be after the
+    // learner has exited on a busy machine: the audit below waits for them to exit.
+    for (a, actor) in actors.iter_mut().enumerate() {
+        let st = loop {
+            if let Some(st) = actor.0.try_wait().expect("waitable") {
+                break st;
+            }
+            assert!(start.elapsed() < LIMIT, "actor {a} did not stop after the learner");
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        assert!(st.success(), "actor {a} exited with {st}: {}", tail(&s.runs_dir.join(format!("actor-{a}.log")), 20));
+    }
     let reasons = [
         "wire_version",
         "sizes",
