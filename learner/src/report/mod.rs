@@ -77,6 +77,23 @@ const CLAIMS: [Claim; 6] = [
     },
 ];
 
+impl Claim {
+    /// How the page names it in a sentence: "claim 3", or "Fig. 2" for the unnumbered one.
+    fn name(&self) -> String {
+        if self.id.starts_with(|ch: char| ch.is_ascii_digit()) {
+            format!("claim {}", self.id)
+        } else {
+            self.id.to_owned()
+        }
+    }
+}
+
+/// `s` with its first letter upper-case ("claim 3" → "Claim 3").
+fn capitalised(s: &str) -> String {
+    let mut chars = s.chars();
+    chars.next().map_or_else(String::new, |first| first.to_uppercase().chain(chars).collect())
+}
+
 fn verdict(c: &Claim, figs: &dyn Fn(&str) -> Option<Figure>) -> Result<Verdict, ReportError> {
     match c.id {
         "1" => claims::claim1(figs("fig1").as_ref()),
@@ -159,32 +176,32 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
             any = true;
             let _ = writeln!(
                 p,
-                "- **Claim {}**: faithful *{}*, default *{}*. Most likely reason: {}.",
-                c.id,
+                "- **{}**: faithful *{}*, default *{}*. Most likely reason: {}.",
+                capitalised(&c.name()),
                 f.word.text(),
                 d.word.text(),
                 c.why
             );
         }
     }
-    let missing: Vec<&str> = CLAIMS
+    let missing: Vec<String> = CLAIMS
         .iter()
         .zip(&all)
         .filter(|(_, [f, d])| f.word == Word::NotRun || d.word == Word::NotRun)
-        .map(|(c, _)| c.id)
+        .map(|(c, _)| c.name())
         .collect();
     if compared > 0 && !any {
         p += "- Where both were run, the verdicts agree.\n";
     }
     if !missing.is_empty() {
-        let _ = writeln!(p, "- Not comparable yet (a preset not run): claims {}.", missing.join(", "));
+        let _ = writeln!(p, "- Not comparable yet (a preset not run): {}.", missing.join(", "));
     }
     p += "\n## Where the faithful experiment differs from the paper\n\n";
     let differs: Vec<String> = CLAIMS
         .iter()
         .zip(&all)
         .filter(|(_, [f, _])| !matches!(f.word, Word::Supported | Word::NotRun))
-        .map(|(c, [f, _])| format!("claim {} ({})", c.id, f.word.text()))
+        .map(|(c, [f, _])| format!("{} ({})", c.name(), f.word.text()))
         .collect();
     let faithful_run = all.iter().filter(|[f, _]| f.word != Word::NotRun).count();
     if differs.is_empty() {
