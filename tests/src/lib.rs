@@ -115,6 +115,17 @@ pub fn run_bounded(mut c: Command, limit: Duration) -> Output {
     Output { status, stdout, stderr }
 }
 
+/// Waits for a guarded child to exit; panics with `what` if it is still running at `deadline`.
+pub fn wait_exit(g: &mut Guard, deadline: Instant, what: &str) -> std::process::ExitStatus {
+    loop {
+        if let Some(st) = g.0.try_wait().expect("child should be waitable") {
+            return st;
+        }
+        assert!(Instant::now() < deadline, "{what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// Opens `path` (in a scratch folder) as a child's stdout/stderr: a file never fills up
 /// and blocks the child the way an unread pipe does, and a failing test can show it.
 pub fn log_file(path: &Path) -> Stdio {

@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use dtppo_tests::{Audit, Csv, Scratch, audit_run, children, log_file, meta, run_bounded, tail};
+use dtppo_tests::{Audit, Csv, Scratch, audit_run, children, log_file, meta, run_bounded, tail, wait_exit};
 
 use crate::learner_run;
 
@@ -186,13 +186,7 @@ fn ctrl_c_stops_every_process_and_leaves_no_shared_memory() {
     // What a terminal's Ctrl-C does: SIGINT to the whole foreground process group.
     let kill = std::process::Command::new("kill").args(["-INT", "--", &format!("-{pgid}")]).status();
     assert!(kill.expect("kill should run").success());
-    let status = loop {
-        if let Some(st) = g.0.try_wait().expect("waitable") {
-            break st;
-        }
-        assert!(start.elapsed() < LIMIT, "learner did not stop on SIGINT");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = wait_exit(&mut g, start + LIMIT, "learner did not stop on SIGINT");
     assert_eq!(status.code(), Some(130), "interrupted exit code");
     // No process of the group is left.
     let alive = std::process::Command::new("kill")
@@ -225,13 +219,7 @@ fn a_killed_actor_is_restarted_and_no_batch_is_short_or_stale() {
         let st = std::process::Command::new("kill").args(["-KILL", &kids[victim].to_string()]).status();
         assert!(st.expect("kill runs").success());
     }
-    let status = loop {
-        if let Some(st) = g.0.try_wait().expect("waitable") {
-            break st;
-        }
-        assert!(start.elapsed() < LIMIT, "run did not finish");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = wait_exit(&mut g, start + LIMIT, "run did not finish");
     assert!(status.success(), "run failed after actor kills: {}", tail(&log, 20));
     let m = Csv::read(&metrics);
     assert_eq!(m.col("actor_restarts").last().copied(), Some(2.0), "both kills were noticed and restarted");
@@ -424,26 +412,14 @@ fn each_malformed_sample_is_refused_under_its_own_reason_without_harm() {
             dtppo_tests::Guard(c.spawn().expect("actor should start"))
         })
         .collect();
-    let status = loop {
-        if let Some(st) = g.0.try_wait().expect("waitable") {
-            break st;
-        }
-        assert!(start.elapsed() < LIMIT, "run did not finish");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = wait_exit(&mut g, start + LIMIT, "run did not finish");
     // Keep the publisher (its samples live in its data segment) until the run ends.
     drop(publisher);
     assert!(status.success(), "the learner survived malformed samples: {}", tail(&log, 20));
     // The actors record `stopped` when they see the learner's stop, which can be after the
     // learner has exited on a busy machine: the audit below waits for them to exit.
     for (a, actor) in actors.iter_mut().enumerate() {
-        let st = loop {
-            if let Some(st) = actor.0.try_wait().expect("waitable") {
-                break st;
-            }
-            assert!(start.elapsed() < LIMIT, "actor {a} did not stop after the learner");
-            std::thread::sleep(Duration::from_millis(20));
-        };
+        let st = wait_exit(actor, start + LIMIT, &format!("actor {a} did not stop after the learner"));
         assert!(st.success(), "actor {a} exited with {st}: {}", tail(&s.runs_dir.join(format!("actor-{a}.log")), 20));
     }
     let reasons = [

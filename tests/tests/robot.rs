@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use dtppo_tests::{Csv, Guard, Scratch, run_bounded};
+use dtppo_tests::{Csv, Guard, Scratch, run_bounded, wait_exit};
 
 use crate::{ACTOR, learner_run};
 
@@ -130,18 +130,6 @@ fn spawn(mut c: Command) -> Guard {
     Guard(c.spawn().expect("process should start"))
 }
 
-/// Waits for a guarded child to exit (bounded by [`LIMIT`]).
-fn wait_exit(g: &mut Guard, what: &str) -> std::process::ExitStatus {
-    let start = Instant::now();
-    loop {
-        if let Some(st) = g.0.try_wait().expect("child should be waitable") {
-            return st;
-        }
-        assert!(start.elapsed() < LIMIT, "{what} did not finish");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 fn wait_for(what: &str, mut ok: impl FnMut() -> bool) {
     let start = Instant::now();
     while !ok() {
@@ -175,9 +163,9 @@ fn robot_actor_joins_a_learner_and_keeps_the_arm_in_its_box() {
     let log = s.runs_dir.join("actor.log");
     let mut actor =
         spawn(robot_actor(&s, &emu, &["--safety-box-low", TIGHT_LOW, "--safety-box-high", TIGHT_HIGH], &log));
-    let st = wait_exit(&mut learner, "learner");
+    let st = wait_exit(&mut learner, Instant::now() + LIMIT, "learner did not finish");
     assert!(st.success(), "learner failed; actor log:\n{}", read(&log));
-    let st = wait_exit(&mut actor, "robot actor");
+    let st = wait_exit(&mut actor, Instant::now() + LIMIT, "robot actor did not finish");
     assert!(st.success(), "robot actor failed:\n{}", read(&log));
 
     // The learner trained on exactly what the robot actor recorded sending: three shares of
@@ -242,9 +230,9 @@ fn restarting_the_emulator_mid_run_is_survived() {
     drop(emu); // SIGKILL: every socket of the controller goes away at once
     std::thread::sleep(Duration::from_millis(300));
     let emu = Emulator::start(ports, &[], &s.runs_dir.join("emu2.log"));
-    let st = wait_exit(&mut learner, "learner");
+    let st = wait_exit(&mut learner, Instant::now() + LIMIT, "learner did not finish");
     assert!(st.success(), "learner failed; actor log:\n{}", read(&log));
-    let st = wait_exit(&mut actor, "robot actor");
+    let st = wait_exit(&mut actor, Instant::now() + LIMIT, "robot actor did not finish");
     assert!(st.success(), "robot actor failed:\n{}", read(&log));
     let text = read(&log);
     assert!(text.contains("connection lost") && text.contains("reconnected"), "{text}");
@@ -267,7 +255,7 @@ fn too_many_protective_stops_end_the_run_with_a_message() {
     let _learner = spawn(robot_learner(&s, 1000));
     let log = s.runs_dir.join("actor.log");
     let mut actor = spawn(robot_actor(&s, &emu, &["--max-pstops", "1", "--pstop-unlock-wait-s", "0.3"], &log));
-    let st = wait_exit(&mut actor, "robot actor");
+    let st = wait_exit(&mut actor, Instant::now() + LIMIT, "robot actor did not finish");
     let text = read(&log);
     assert!(!st.success(), "the run should end: {text}");
     assert!(text.contains("2 protective stops within 600 s (limit 1)"), "{text}");
