@@ -274,7 +274,7 @@ def case_control(rate):
     # can be a few ticks older than the one the control interface saw the motion end in.
     q = r.getActualQ()
     assert close(q, goal, 0.05), f"moveJ returned with the arm at {q}, goal {goal}"
-    wait_for("the arm at rest at the goal", lambda: close(r.getActualQ(), goal, 1e-6) and r.getActualQd() == [0.0] * 6)
+    wait_for("the arm at rest", lambda: r.getActualQd() == [0.0] * 6)
     q = r.getActualQ()
     assert close(q, goal, 1e-6), f"moveJ ended at {q}, goal {goal}"
     assert close(r.getActualTCPPose(), flange_pose(goal), 1e-6)
