@@ -220,7 +220,8 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
 
     p += "\n## Numbers\n";
     for (c, [f, d]) in CLAIMS.iter().zip(&all) {
-        let _ = writeln!(p, "\n### Claim {}\n\n| quantity | faithful | dtppo default |\n|---|---|---|", c.id);
+        let _ =
+            writeln!(p, "\n### {}\n\n| quantity | faithful | dtppo default |\n|---|---|---|", capitalised(&c.name()));
         let mut names: Vec<&str> = f.numbers.iter().map(|q| q.name.as_str()).collect();
         for q in &d.numbers {
             if !names.contains(&q.name.as_str()) {
