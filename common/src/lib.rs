@@ -4,6 +4,7 @@
 pub mod audit;
 pub mod config;
 pub mod hparams;
+pub mod kernel;
 pub mod policy;
 pub mod weights_log;
 pub mod wire;

@@ -4,7 +4,9 @@
 //! The policy is the paper's: an MLP `obs → 64 → 64 → act` with tanh hidden
 //! activations, a linear mean head and a state-independent log σ. The learner owns
 //! the trainable copy (burn); actors receive it as one flat `f32` slice in the
-//! layout below and evaluate it without any framework.
+//! layout below and evaluate it without any framework, in [`crate::kernel`]'s arithmetic.
+
+use crate::kernel;
 
 /// Hidden layer widths of both the policy and the value network (paper: [64, 64]).
 pub const HIDDEN: [usize; 2] = [64, 64];
@@ -141,42 +143,24 @@ impl FlatPolicy {
     /// If `obs` does not hold exactly `obs_dim` values (a longer slice would otherwise be
     /// multiplied into the next layer's weights), or `mean` holds fewer than `act_dim`.
     pub fn mean(&self, obs: &[f32], mean: &mut [f32]) {
-        let [h1n, h2n] = HIDDEN;
         let (n_in, n_out) = (self.shape.obs_dim, self.shape.act_dim);
         // A real check: one compare per agent step (docs/benchmarks.md, actor inference).
         assert_eq!(obs.len(), n_in, "FlatPolicy::mean: the policy takes {n_in} observations");
-        let w = &self.weights;
-        let l = &self.layout;
+        let (w, l) = (&self.weights, &self.layout);
+        // The learner's forward pass row for row (`kernel`'s order and tanh), so the actor's
+        // mean and the learner's are the same bits.
+        let layer = |x: &[f32], wo: usize, bo: usize, out: &mut [f32]| {
+            let d = out.len();
+            out.copy_from_slice(&w[bo..bo + d]);
+            kernel::matmul(1, d, x.len(), out, d, x, x.len(), 1, &w[wo..bo], d, true);
+        };
         let mut h1 = [0f32; HIDDEN[0]];
-        h1.copy_from_slice(&w[l.b1..l.b1 + h1n]);
-        for (i, &x) in obs.iter().enumerate() {
-            let row = &w[l.w1 + i * h1n..l.w1 + (i + 1) * h1n];
-            for (h, &wij) in h1.iter_mut().zip(row) {
-                *h += x * wij;
-            }
-        }
-        for h in &mut h1 {
-            *h = h.tanh();
-        }
+        layer(obs, l.w1, l.b1, &mut h1);
+        kernel::tanh_in_place(&mut h1);
         let mut h2 = [0f32; HIDDEN[1]];
-        h2.copy_from_slice(&w[l.b2..l.b2 + h2n]);
-        for (i, &x) in h1.iter().enumerate() {
-            let row = &w[l.w2 + i * h2n..l.w2 + (i + 1) * h2n];
-            for (h, &wij) in h2.iter_mut().zip(row) {
-                *h += x * wij;
-            }
-        }
-        for h in &mut h2 {
-            *h = h.tanh();
-        }
-        let out = &mut mean[..n_out];
-        out.copy_from_slice(&w[l.b3..l.b3 + n_out]);
-        for (i, &x) in h2.iter().enumerate() {
-            let row = &w[l.w3 + i * n_out..l.w3 + (i + 1) * n_out];
-            for (o, &wij) in out.iter_mut().zip(row) {
-                *o += x * wij;
-            }
-        }
+        layer(&h1, l.w2, l.b2, &mut h2);
+        kernel::tanh_in_place(&mut h2);
+        layer(&h2, l.w3, l.b3, &mut mean[..n_out]);
     }
 }
 
@@ -236,7 +220,7 @@ mod tests {
                 .map(|j| {
                     let s: f32 =
                         w[bo + j] + x.iter().enumerate().map(|(i, xi)| xi * w[wo + i * n_out + j]).sum::<f32>();
-                    if act { s.tanh() } else { s }
+                    if act { crate::kernel::tanh_f32(s) } else { s }
                 })
                 .collect()
         };

@@ -4,18 +4,18 @@
 //! Why it exists: on burn's `flex` backend every autodiff op costs ~4 µs of bookkeeping
 //! whatever its size, and the two-MLP PPO loss is ~100 ops forward and backward, so a
 //! 50-row minibatch spent most of its time in graph overhead and a 400-row one in
-//! scalar elementwise kernels. Here each layer is one `gemm` call (runtime-dispatched
-//! AVX2 / AVX-512 kernels, the same crate flex uses for its matmul), the elementwise work
-//! is one pass per layer compiled for the CPU's SIMD level (`multiversion`), and nothing
-//! is allocated per step. The maths is exactly `ppo::ActorCritic::loss` differentiated by
+//! scalar elementwise kernels. Here each layer is one [`common::kernel::matmul`] (the
+//! canonical summation order, the same bits on AVX-512, AVX2 and the portable path), the
+//! elementwise work is one [`common::kernel`] pass per layer, and nothing is allocated per
+//! step. The maths is exactly `ppo::ActorCritic::loss` differentiated by
 //! hand; the tests in `ppo.rs` check loss and gradient against burn's autodiff.
 //!
 //! Parameters live in one flat vector: the policy in [`common::policy`]'s layout
 //! (`w1,b1,w2,b2,w3,b3,log_std`) followed by the value net (`w1,b1,w2,b2,w3,b3`).
 //! Weights are `[d_in, d_out]` row-major like burn's `Linear`.
 
+use common::kernel::{self, col_sums, tanh_backward, tanh_in_place};
 use common::policy::HIDDEN;
-use multiversion::multiversion;
 
 /// Hidden width (both layers of both nets are [`HIDDEN`] = [64, 64]).
 const H: usize = HIDDEN[0];
@@ -107,6 +107,8 @@ struct MlpBufs {
     out: Vec<f32>,   // [n, d_out]
     d_out: Vec<f32>, // [n, d_out]
     dh: Vec<f32>,    // [n, 64]
+    /// W3ᵀ then W2ᵀ during the backward pass (the kernel wants the rhs's rows contiguous).
+    wt: Vec<f32>, // [64, 64]
 }
 
 impl MlpBufs {
@@ -116,6 +118,7 @@ impl MlpBufs {
         }
         self.out.resize(n * d_out, 0.0);
         self.d_out.resize(n * d_out, 0.0);
+        self.wt.resize(H * H.max(d_out), 0.0);
     }
 }
 
@@ -275,15 +278,15 @@ fn mlp_forward(at: &MlpAt, p: &[f32], x: &[f32], n: usize, ws: &mut MlpBufs) {
     let (d_in, d_out) = (at.d_in, at.d_out);
     let h1 = &mut ws.h1[..n * H];
     fill_rows(h1, &p[at.b1..at.w2]);
-    gemm(n, H, d_in, h1, H, x, d_in, 1, &p[at.w1..at.b1], H, 1, true); // [n, 64]
+    kernel::matmul(n, H, d_in, h1, H, x, d_in, 1, &p[at.w1..at.b1], H, true); // [n, 64]
     tanh_in_place(h1);
     let h2 = &mut ws.h2[..n * H];
     fill_rows(h2, &p[at.b2..at.w3]);
-    gemm(n, H, H, h2, H, h1, H, 1, &p[at.w2..at.b2], H, 1, true); // [n, 64]
+    kernel::matmul(n, H, H, h2, H, h1, H, 1, &p[at.w2..at.b2], H, true); // [n, 64]
     tanh_in_place(h2);
     let out = &mut ws.out[..n * d_out];
     fill_rows(out, &p[at.b3..at.end]);
-    gemm(n, d_out, H, out, d_out, h2, H, 1, &p[at.w3..at.b3], d_out, 1, true); // [n, out]
+    kernel::matmul(n, d_out, H, out, d_out, h2, H, 1, &p[at.w3..at.b3], d_out, true); // [n, out]
 }
 
 /// Backward of [`mlp_forward`] from `ws.d_out` (d loss / d out): writes the gradients of
@@ -291,83 +294,35 @@ fn mlp_forward(at: &MlpAt, p: &[f32], x: &[f32], n: usize, ws: &mut MlpBufs) {
 /// Clobbers `ws.h2` (turned into d loss / d z2) and `ws.dh`.
 fn mlp_backward(at: &MlpAt, p: &[f32], x: &[f32], n: usize, ws: &mut MlpBufs, g: &mut [f32]) {
     let (d_in, d_out) = (at.d_in, at.d_out);
-    let MlpBufs { h1, h2, d_out: dy, dh, .. } = ws;
+    let MlpBufs { h1, h2, d_out: dy, dh, wt, .. } = ws;
     let (h1, h2, dy, dh) = (&mut h1[..n * H], &mut h2[..n * H], &dy[..n * d_out], &mut dh[..n * H]);
     // Layer 3: dW3 = h2ᵀ dy, db3 = Σ dy, dh2 = dy W3ᵀ.
-    gemm(H, d_out, n, &mut g[at.w3..at.b3], d_out, h2, 1, H, dy, d_out, 1, false); // [64, out]
-    col_sums(dy, d_out, &mut g[at.b3..at.end]);
-    gemm(n, H, d_out, dh, H, dy, d_out, 1, &p[at.w3..at.b3], 1, d_out, false); // [n, 64]
+    kernel::matmul(H, d_out, n, &mut g[at.w3..at.b3], d_out, h2, 1, H, dy, d_out, false); // [64, out]
+    col_sums(dy, &mut g[at.b3..at.end]);
+    transpose(&p[at.w3..at.b3], H, d_out, &mut wt[..d_out * H]);
+    kernel::matmul(n, H, d_out, dh, H, dy, d_out, 1, &wt[..d_out * H], H, false); // [n, 64]
     // dz2 = dh2 ⊙ (1 − h2²), stored over h2 (h2 is not needed after this).
     tanh_backward(h2, dh);
     let dz2 = &*h2;
     // Layer 2: dW2 = h1ᵀ dz2, db2 = Σ dz2, dh1 = dz2 W2ᵀ.
-    gemm(H, H, n, &mut g[at.w2..at.b2], H, h1, 1, H, dz2, H, 1, false); // [64, 64]
-    col_sums(dz2, H, &mut g[at.b2..at.w3]);
-    gemm(n, H, H, dh, H, dz2, H, 1, &p[at.w2..at.b2], 1, H, false); // [n, 64]
+    kernel::matmul(H, H, n, &mut g[at.w2..at.b2], H, h1, 1, H, dz2, H, false); // [64, 64]
+    col_sums(dz2, &mut g[at.b2..at.w3]);
+    transpose(&p[at.w2..at.b2], H, H, &mut wt[..H * H]);
+    kernel::matmul(n, H, H, dh, H, dz2, H, 1, &wt[..H * H], H, false); // [n, 64]
     // dz1 = dh1 ⊙ (1 − h1²), stored over h1.
     tanh_backward(h1, dh);
     let dz1 = &*h1;
     // Layer 1: dW1 = xᵀ dz1, db1 = Σ dz1.
-    gemm(d_in, H, n, &mut g[at.w1..at.b1], H, x, 1, d_in, dz1, H, 1, false); // [in, 64]
-    col_sums(dz1, H, &mut g[at.b1..at.w2]);
+    kernel::matmul(d_in, H, n, &mut g[at.w1..at.b1], H, x, 1, d_in, dz1, H, false); // [in, 64]
+    col_sums(dz1, &mut g[at.b1..at.w2]);
 }
 
-/// `dst[m, n] (+)= A[m, k] · B[k, n]` for strided views: element `(i, j)` of A is
-/// `a[i * a_rs + j * a_cs]`, likewise B; `dst` is row-major with row stride `d_rs`.
-/// With `accumulate` false `dst` is overwritten (never read).
-#[allow(clippy::too_many_arguments)]
-fn gemm(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: &mut [f32],
-    d_rs: usize,
-    a: &[f32],
-    a_rs: usize,
-    a_cs: usize,
-    b: &[f32],
-    b_rs: usize,
-    b_cs: usize,
-    accumulate: bool,
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            dst.fill(0.0);
+/// `dst[c, r] = src[r, c]` for a row-major `src` of `rows × cols`.
+fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    for (r, row) in src.chunks_exact(cols).take(rows).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            dst[c * rows + r] = v;
         }
-        return;
-    }
-    // Every index the kernel can touch must be inside its slice.
-    assert!(n <= d_rs && (m - 1) * d_rs + n <= dst.len(), "gemm: dst too small");
-    assert!((m - 1) * a_rs + (k - 1) * a_cs < a.len(), "gemm: lhs too small");
-    assert!((k - 1) * b_rs + (n - 1) * b_cs < b.len(), "gemm: rhs too small");
-    let s = |x: usize| isize::try_from(x).expect("strides should fit in isize");
-    // SAFETY: the asserts above keep every element `gemm` reads or writes inside the three
-    // slices; `dst` is borrowed mutably, so it cannot alias `a` or `b`; single-threaded.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            s(d_rs),
-            accumulate,
-            a.as_ptr(),
-            s(a_cs),
-            s(a_rs),
-            b.as_ptr(),
-            s(b_cs),
-            s(b_rs),
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
     }
 }
 
@@ -378,97 +333,9 @@ fn fill_rows(dst: &mut [f32], row: &[f32]) {
     }
 }
 
-/// tanh for f32, as Eigen's `generic_fast_tanh_float`: a [13/6] rational approximation on
-/// the clamped input (error a few ulp: under 6e-7 absolute, tested). Unlike
-/// libm's scalar call it vectorises, which made it ~10× faster than `f32::tanh` here.
-/// NaN stays NaN (the NaN-skip of an update relies on non-finite values propagating).
-#[inline(always)]
-pub(crate) fn tanh_f32(x: f32) -> f32 {
-    const CLAMP: f32 = 7.905_311;
-    const A1: f32 = 4.893_524_6e-3;
-    const A3: f32 = 6.372_619_3e-4;
-    const A5: f32 = 1.485_722_4e-5;
-    const A7: f32 = 5.122_297e-8;
-    const A9: f32 = -8.604_672e-11;
-    const A11: f32 = 2.000_188e-13;
-    const A13: f32 = -2.760_768_5e-16;
-    const B0: f32 = 4.893_525e-3;
-    const B2: f32 = 2.268_434_6e-3;
-    const B4: f32 = 1.185_347e-4;
-    const B6: f32 = 1.198_258_4e-6;
-    let c = x.clamp(-CLAMP, CLAMP); // NaN stays NaN
-    let x2 = c * c;
-    let mut p = A13;
-    p = p * x2 + A11;
-    p = p * x2 + A9;
-    p = p * x2 + A7;
-    p = p * x2 + A5;
-    p = p * x2 + A3;
-    p = p * x2 + A1;
-    p *= c;
-    let mut q = B6;
-    q = q * x2 + B4;
-    q = q * x2 + B2;
-    q = q * x2 + B0;
-    if c.abs() < 4e-4 { c } else { p / q }
-}
-
-#[multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
-    "x86_64+avx2+fma",
-    "aarch64+neon"
-))]
-fn tanh_in_place(x: &mut [f32]) {
-    for v in x {
-        *v = tanh_f32(*v);
-    }
-}
-
-/// `h ← dh ⊙ (1 − h²)`: the gradient through tanh given its output `h`.
-#[multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
-    "x86_64+avx2+fma",
-    "aarch64+neon"
-))]
-fn tanh_backward(h: &mut [f32], dh: &[f32]) {
-    for (h, &d) in h.iter_mut().zip(dh) {
-        *h = d * (1.0 - *h * *h);
-    }
-}
-
-/// `out[j] = Σ_i x[i, j]` over the rows of `x` (row length `out.len()`), rows in order.
-#[multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
-    "x86_64+avx2+fma",
-    "aarch64+neon"
-))]
-fn col_sums(x: &[f32], cols: usize, out: &mut [f32]) {
-    debug_assert_eq!(out.len(), cols);
-    out.fill(0.0);
-    for row in x.chunks_exact(cols) {
-        for (o, &v) in out.iter_mut().zip(row) {
-            *o += v;
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tanh_is_accurate() {
-        let mut worst = 0f64;
-        let mut x = -12.0f32;
-        while x < 12.0 {
-            let d = (f64::from(tanh_f32(x)) - f64::from(x).tanh()).abs();
-            worst = worst.max(d);
-            x += 1.0e-4;
-        }
-        assert!(worst < 6e-7, "worst abs error {worst}");
-        assert!(tanh_f32(f32::NAN).is_nan());
-        assert_eq!(tanh_f32(100.0), 1.0);
-    }
 
     #[test]
     #[should_panic(expected = "a minibatch of 2 rows needs obs 6")]
@@ -480,6 +347,24 @@ mod tests {
         let mut grad = vec![0.0; l.len];
         let mb = MinibatchRows { obs: &[0.0; 9], act: &[0.0; 2], old_logp: &[0.0; 2], adv: &[1.0; 2], ret: &[0.0; 2] };
         loss_and_grad(&l, &params, mb, 0.2, 1.0, &mut grad, &mut Workspace::default(), false);
+    }
+
+    #[test]
+    fn the_learner_forward_pass_is_the_actors_bit_for_bit() {
+        // The actor samples around FlatPolicy::mean; the learner's ratio at the first
+        // minibatch is 1 only if its forward pass gives the same bits (same kernel order).
+        let shape = common::policy::PolicyShape { obs_dim: 9, act_dim: 2 };
+        let l = Layout::new(9, 2);
+        let params: Vec<f32> = (0..l.len).map(|i| ((i * 7919 % 1000) as f32 / 1000.0 - 0.5) * 0.4).collect();
+        let obs: Vec<f32> = (0..9 * 37).map(|i| ((i * 104_729 % 997) as f32 / 997.0 - 0.5) * 3.0).collect();
+        let mut learner = vec![0f32; 37 * 2];
+        policy_means(&l, &params, &obs, &mut learner);
+        let actor = common::policy::FlatPolicy::new(shape, params[..l.policy_len()].to_vec()).expect("fits");
+        let mut m = [0f32; common::policy::MAX_ACT];
+        for (row, want) in obs.chunks_exact(9).zip(learner.chunks_exact(2)) {
+            actor.mean(row, &mut m);
+            assert_eq!([m[0].to_bits(), m[1].to_bits()], [want[0].to_bits(), want[1].to_bits()]);
+        }
     }
 
     #[test]

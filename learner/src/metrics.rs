@@ -191,6 +191,9 @@ impl RunFiles {
             "protocol": r.config.protocol.name(),
             "dynamics": r.config.dynamics.name(),
             "truncation": format!("{:?}", r.config.truncation).to_lowercase(),
+            // The arithmetic: kernel path, summation order, whether the bits compare across
+            // machines (common::kernel).
+            "kernel": common::kernel::KernelInfo::current(),
             "resolved": r,
             "command": std::env::args().collect::<Vec<_>>(),
         });
@@ -224,7 +227,7 @@ impl RunFiles {
             Ok(Mutex::new(BufWriter::new(f)))
         };
         let resumes = dir.join("resumes.jsonl");
-        let line = serde_json::json!({"from_update": update, "git_hash": BUILD_GIT_HASH, "worktree_git_hash": git_hash(), "command": std::env::args().collect::<Vec<_>>()});
+        let line = serde_json::json!({"from_update": update, "git_hash": BUILD_GIT_HASH, "worktree_git_hash": git_hash(), "kernel": common::kernel::KernelInfo::current(), "command": std::env::args().collect::<Vec<_>>()});
         let mut f =
             std::fs::OpenOptions::new().create(true).append(true).open(&resumes).map_err(io("open", &resumes))?;
         writeln!(f, "{line}").map_err(io("write", &resumes))?;

@@ -252,6 +252,42 @@ fn the_same_seed_reproduces_the_run_exactly_and_another_seed_does_not() {
     assert_eq!(ck(&runs[0]).policy, ck(&runs[1]).policy, "bit-identical final weights");
 }
 
+#[test]
+fn every_kernel_path_gives_the_same_bits_and_meta_names_the_path() {
+    // The canonical summation order (common::kernel) through AVX-512, AVX2 and the portable
+    // path, learner and actors alike (they inherit DTPPO_KERNEL): the same seeded run must
+    // give the same metrics and final weights, and meta.json must say which path ran.
+    let paths = common::kernel::KernelPath::available();
+    assert!(paths.len() >= 2, "this machine has only {paths:?}; the test needs AVX2 + FMA at least");
+    let runs: Vec<(common::kernel::KernelPath, Scratch)> =
+        paths.iter().map(|&p| (p, Scratch::new(&format!("kernel-{p}")))).collect();
+    for (path, s) in &runs {
+        let mut c = learner_run(s, &["--total-physics-steps", "48000", "--seed", "5"]);
+        c.env(common::kernel::KERNEL_ENV, path.name());
+        let out = run_bounded(c, LIMIT);
+        assert!(out.status.success(), "learner on {path} failed: {}", String::from_utf8_lossy(&out.stderr));
+        let k = &meta(&s.run_dir())["kernel"];
+        assert_eq!(k["path"], path.name(), "meta.json names the path: {k}");
+        assert_eq!(k["order"], common::kernel::ORDER);
+        assert_eq!(k["bits_comparable"], true, "x86-64 with AVX2 + FMA: {k}");
+    }
+    let ck = |s: &Scratch| common::policy::PolicyCheckpoint::read(&s.run_dir().join("checkpoint.json")).expect("ckpt");
+    let (first_path, first) = &runs[0];
+    let want = learning_columns(first);
+    assert_eq!(want.len(), 3);
+    for (path, s) in &runs[1..] {
+        assert_eq!(learning_columns(s), want, "{path} against {first_path}: metrics");
+        assert_eq!(ck(s).policy, ck(first).policy, "{path} against {first_path}: final weights");
+    }
+    // And a path the CPU cannot run, or a misspelt one, is refused by name before anything starts.
+    let s = Scratch::new("kernel-bad");
+    let mut c = learner_run(&s, &["--total-physics-steps", "48000"]);
+    c.env(common::kernel::KERNEL_ENV, "avx1024");
+    let out = run_bounded(c, LIMIT);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("DTPPO_KERNEL=\"avx1024\": not a kernel path"), "{err}");
+}
+
 /// A share of `n` made-up but well-formed transitions for actor `actor` under `policy`:
 /// deterministic observations, actions drawn around the policy's mean, their true
 /// log-probabilities, indices from `first`.

@@ -137,6 +137,50 @@ pub struct Preset {
     /// set `protocol`, `dynamics` and `truncation` here).
     #[serde(default)]
     pub set: BTreeMap<String, toml::Value>,
+    /// More seeds for named cells (`[[presets.<p>.more_seeds]]`): a cell matching every axis
+    /// an entry names gets seeds `first_seed ..= first_seed + seeds − 1` (the largest of
+    /// the matching entries and the preset's own). The other cells' runs, and the first
+    /// seeds of these, keep their run ids and flags, so a resumed sweep runs only the new seeds.
+    #[serde(default)]
+    pub more_seeds: Vec<MoreSeeds>,
+}
+
+/// Cells that get more seeds than their preset's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MoreSeeds {
+    /// Seeds per matching cell.
+    pub seeds: u64,
+    /// Tasks matched (absent: any).
+    #[serde(default)]
+    pub task: Option<Vec<String>>,
+    /// δt values matched, ms (absent: any).
+    #[serde(default)]
+    pub cycle_time_ms: Option<Vec<f64>>,
+    /// Schemes matched (absent: any).
+    #[serde(default)]
+    pub scheme: Option<Vec<String>>,
+    /// Batch-axis values matched: the cell's `batch_time_s` axis value (absent: any).
+    #[serde(default)]
+    pub batch_time_s: Option<Vec<f64>>,
+    /// b at δt0 matched (absent: any).
+    #[serde(default)]
+    pub batch_size: Option<Vec<usize>>,
+}
+
+impl MoreSeeds {
+    fn matches(&self, c: &Cell) -> bool {
+        let has = |v: &Option<Vec<f64>>, x: f64| v.as_ref().is_none_or(|v| v.iter().any(|&y| y == x));
+        let t = match c.batch_axis {
+            BatchAxis::BatchTime(t) => Some(t),
+            _ => None,
+        };
+        self.task.as_ref().is_none_or(|v| v.iter().any(|s| s == c.task.name()))
+            && has(&self.cycle_time_ms, c.cycle_time_ms)
+            && self.scheme.as_ref().is_none_or(|v| v.iter().any(|s| s == c.scheme.name()))
+            && self.batch_time_s.as_ref().is_none_or(|v| t.is_some_and(|t| v.contains(&t)))
+            && self.batch_size.as_ref().is_none_or(|v| v.contains(&c.batch_size))
+    }
 }
 
 fn one() -> u64 {
@@ -253,6 +297,13 @@ impl Spec {
         if p.seeds == 0 {
             return Err(invalid("seeds", 0, "at least 1"));
         }
+        if let Some(m) = p.more_seeds.iter().find(|m| m.seeds < p.seeds) {
+            return Err(invalid(
+                "more_seeds.seeds",
+                m.seeds,
+                format!("at least the preset's seeds ({}): more_seeds only adds seeds", p.seeds),
+            ));
+        }
         if p.total_physics_steps == 0 {
             return Err(invalid("total_physics_steps", 0, "at least 1"));
         }
@@ -310,7 +361,13 @@ impl Spec {
                         for &mini in &minis {
                             let index = cells.len();
                             let (cell, base) = self.cell(index, task, dt, scheme, batch, mini, ratio, p)?;
-                            for seed in p.first_seed..p.first_seed + p.seeds {
+                            let seeds = p
+                                .more_seeds
+                                .iter()
+                                .filter(|m| m.matches(&cell))
+                                .map(|m| m.seeds)
+                                .fold(p.seeds, u64::max);
+                            for seed in p.first_seed..p.first_seed + seeds {
                                 let run_id = format!("{}-{}-{}-s{seed}", self.name, preset, cell.key);
                                 let mut args = base.clone();
                                 args.extend(["--seed".into(), seed.to_string()]);
@@ -523,6 +580,29 @@ mod tests {
         assert!(specs >= 4, "found {specs} specs");
         let unused: Vec<_> = rows.iter().filter(|(_, r)| !r.3).map(|(b, _)| b).collect();
         assert!(unused.is_empty(), "docs table rows no spec uses: {unused:?}");
+    }
+
+    #[test]
+    fn more_seeds_adds_seeds_to_the_named_cells_only() {
+        let grid = "[grid]\ncycle_time_ms = [2.0, 16.0]\nscheme = [\"dt-aware\"]\nbatch_time_s = [8.0, 32.0]";
+        let base = Spec::parse(&spec(grid), "t").expect("parses").plan("quick").expect("plan");
+        let more = "\n[[presets.quick.more_seeds]]\ncycle_time_ms = [2.0]\nbatch_time_s = [8.0]\nseeds = 5";
+        let text = format!("{}{more}", spec(grid));
+        let plan = Spec::parse(&text, "t").expect("parses").plan("quick").expect("plan");
+        let per_cell =
+            |p: &Plan| p.cells.iter().map(|c| p.runs.iter().filter(|r| r.cell == c.index).count()).collect::<Vec<_>>();
+        assert_eq!(per_cell(&base), [2, 2, 2, 2]);
+        assert_eq!(per_cell(&plan), [5, 2, 2, 2], "only δt 2, T 8 s gets seeds 1–5");
+        // Every run of the plain preset is in the larger one with the same id and flags.
+        for r in &base.runs {
+            let same = plan.runs.iter().find(|q| q.run_id == r.run_id).expect("kept");
+            assert_eq!(same.args, r.args);
+        }
+        let seeds: Vec<u64> = plan.runs.iter().filter(|r| r.cell == 0).map(|r| r.seed).collect();
+        assert_eq!(seeds, [1, 2, 3, 4, 5]);
+        let fewer = format!("{}\n[[presets.quick.more_seeds]]\nseeds = 1", spec(grid));
+        let e = Spec::parse(&fewer, "t").expect("parses").plan("quick").expect_err("fewer seeds");
+        assert!(e.to_string().contains("more_seeds.seeds") && e.to_string().contains("only adds"), "{e}");
     }
 
     #[test]
