@@ -15,16 +15,86 @@ pub struct Figure {
     pub cells: Vec<CellRow>,
     /// `curves.csv`, when committed.
     pub curves: Option<Table>,
+    /// What ran, from `runs.csv`.
+    pub ran: Ran,
+}
+
+/// What the rows of a figure's `runs.csv` say ran.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Ran {
+    /// The CSV records it (`sweep::aggregate::WHAT_RAN_COLUMNS`), and every finished row
+    /// ran the way its preset says: the distinct builds (`commit12+digest`) and kernel orders.
+    Recorded {
+        /// Finished rows.
+        runs: usize,
+        /// Distinct `build_commit` (12 characters) `+ build_digest`.
+        builds: Vec<String>,
+        /// Distinct `kernel_order` values (`unrecorded` for the gemm builds before it).
+        kernels: Vec<String>,
+    },
+    /// The CSV predates the provenance columns: what ran is not recorded.
+    Unrecorded,
+}
+
+/// The `(protocol, truncation, dynamics)` every run of a preset must have: the authors' for
+/// the `-paper` presets, dtppo's defaults for the others.
+pub fn expected_experiment(preset: &str) -> [(&'static str, &'static str); 3] {
+    if preset.ends_with("-paper") {
+        [("protocol", "paper"), ("truncation", "paper"), ("dynamics", "pybullet")]
+    } else {
+        [("protocol", "exact-batch"), ("truncation", "bootstrap"), ("dynamics", "geometry")]
+    }
+}
+
+impl Ran {
+    /// Reads `runs` (a figure's `runs.csv`) and refuses any finished row that did not run
+    /// as `preset` says (faithful presets: the authors' experiment).
+    fn check(runs: Option<&Table>, preset: &str) -> Result<Ran, ReportError> {
+        let Some(t) = runs.filter(|t| t.has("protocol")) else { return Ok(Ran::Unrecorded) };
+        let (mut n, mut builds, mut kernels) = (0, Vec::new(), Vec::new());
+        for row in 0..t.len() {
+            if t.num(row, "finished")? != 1.0 {
+                continue;
+            }
+            n += 1;
+            for (column, want) in expected_experiment(preset) {
+                let have = t.text(row, column)?;
+                if have != want {
+                    return Err(ReportError::NotAsPreset {
+                        path: t.path().to_owned(),
+                        line: row + 2,
+                        column: column.to_owned(),
+                        value: have,
+                        preset: preset.to_owned(),
+                        expected: want.to_owned(),
+                    });
+                }
+            }
+            let commit: String = t.text(row, "build_commit")?.chars().take(12).collect();
+            let build = format!("{commit}+{}", t.text(row, "build_digest")?);
+            if !builds.contains(&build) {
+                builds.push(build);
+            }
+            let k = t.text(row, "kernel_order")?;
+            if !kernels.contains(&k) {
+                kernels.push(k);
+            }
+        }
+        Ok(Ran::Recorded { runs: n, builds, kernels })
+    }
 }
 
 impl Figure {
-    /// Loads `<dir>/<fig>-<preset>-summary.csv` (and `-curves.csv`); `None` when not run.
+    /// Loads `<dir>/<fig>-<preset>-summary.csv` (and `-curves.csv`, `-runs.csv`); `None`
+    /// when not run. A `runs.csv` row that did not run as the preset says is an error.
     pub fn load(dir: &std::path::Path, fig: &str, preset: &str) -> Result<Option<Figure>, ReportError> {
         let Some(summary) = Table::read(&dir.join(format!("{fig}-{preset}-summary.csv")))? else {
             return Ok(None);
         };
         let curves = Table::read(&dir.join(format!("{fig}-{preset}-curves.csv")))?;
-        Ok(Some(Figure { cells: cells(&summary)?, curves }))
+        let runs = Table::read(&dir.join(format!("{fig}-{preset}-runs.csv")))?;
+        let ran = Ran::check(runs.as_ref(), preset)?;
+        Ok(Some(Figure { cells: cells(&summary)?, curves, ran }))
     }
 
     fn cell(&self, scheme: Option<&str>, dt: f64, t: Option<f64>) -> Option<&CellRow> {
@@ -374,6 +444,41 @@ mod tests {
     }
 
     #[test]
+    fn a_faithful_figure_with_a_row_that_did_not_run_faithful_is_refused() {
+        let dir = std::env::temp_dir().join(format!("dtppo-report-ran-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/figures");
+        std::fs::copy(docs.join("fig6-quick-paper-summary.csv"), dir.join("fig6-quick-paper-summary.csv"))
+            .expect("copy summary");
+        let header = format!(
+            "run_id,cell,seed,finished,episodes,overall_average_return,final_return,overall_average_return_auc,{}",
+            crate::sweep::aggregate::WHAT_RAN_COLUMNS.join(",")
+        );
+        let row = |protocol: &str, dynamics: &str| {
+            format!(
+                "r,c,1,1,10,-3,-2,-3,reacher,2,dt-aware,4000,106,38,0.99,0.95,{protocol},paper,{dynamics},1,1,3000000,3000000,abc,00ff,avx512,fma-sequential-k/v1,true"
+            )
+        };
+        let write = |rows: &[String]| {
+            std::fs::write(dir.join("fig6-quick-paper-runs.csv"), format!("{header}\n{}\n", rows.join("\n")))
+                .expect("write runs");
+        };
+        write(&[row("paper", "pybullet"), row("paper", "pybullet")]);
+        let f = Figure::load(&dir, "fig6", "quick-paper").expect("loads").expect("present");
+        assert_eq!(
+            f.ran,
+            Ran::Recorded { runs: 2, builds: vec!["abc+00ff".into()], kernels: vec!["fma-sequential-k/v1".into()] }
+        );
+        write(&[row("paper", "pybullet"), row("exact-batch", "pybullet")]);
+        let e = Figure::load(&dir, "fig6", "quick-paper").err().expect("refused").to_string();
+        assert!(e.contains("line 3") && e.contains("`protocol` = \"exact-batch\"") && e.contains("\"paper\""), "{e}");
+        write(&[row("paper", "geometry")]);
+        let e = Figure::load(&dir, "fig6", "quick-paper").err().expect("refused").to_string();
+        assert!(e.contains("`dynamics` = \"geometry\"") && e.contains("\"pybullet\""), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn claim2_counts_pairs_where_the_smaller_dt_is_lower_by_two_se() {
         // At T = 8: δt 2 is 3 below δt 4 (z = −3/√2·… < −2), δt 4 vs 8 within noise.
         let f = Figure {
@@ -383,6 +488,7 @@ mod tests {
                 cell(8.0, "dt-aware", 8.0, (3.5, 1.0), (0.0, 1.0)),
             ],
             curves: None,
+            ran: Ran::Unrecorded,
         };
         let v = claim2(Some(&f)).expect("computes");
         let n: Vec<f64> = v.numbers.iter().map(|q| q.value.mean).collect();
@@ -394,11 +500,15 @@ mod tests {
     #[test]
     fn claim4_pools_over_batch_times_and_reads_the_sign() {
         let base = |o| cell(64.0, "dt-aware", 8.0, (o, 0.6), (o, 0.6));
-        let fig3 =
-            Figure { cells: vec![base(10.0), cell(64.0, "dt-aware", 16.0, (10.0, 0.8), (10.0, 0.8))], curves: None };
+        let fig3 = Figure {
+            cells: vec![base(10.0), cell(64.0, "dt-aware", 16.0, (10.0, 0.8), (10.0, 0.8))],
+            curves: None,
+            ran: Ran::Unrecorded,
+        };
         let fig7 = Figure {
             cells: vec![cell(64.0, "x", 8.0, (7.0, 0.8), (9.0, 0.8)), cell(64.0, "x", 16.0, (8.0, 0.6), (9.0, 0.6))],
             curves: None,
+            ran: Ran::Unrecorded,
         };
         let v = claim4(Some(&fig7), Some(&fig3)).expect("computes");
         // Diffs −3 ± 1 and −2 ± 1: pooled −2.5 ± √2/2 = −2.5 ± 0.707, z −3.54.
@@ -417,12 +527,13 @@ mod tests {
             cell(4.0, "dt-aware", 0.0, (90.0, 10.0), (0.0, 1.0)),
             cell(64.0, "dt-aware", 0.0, (80.0, 10.0), (0.0, 1.0)),
         ];
-        let per_episode = claim5(Some(&Figure { cells: cells.clone(), curves: None })).expect("computes");
+        let per_episode =
+            claim5(Some(&Figure { cells: cells.clone(), curves: None, ran: Ran::Unrecorded })).expect("computes");
         assert_eq!(per_episode.word, Word::Supported, "worst 80 vs 10: z 4.9; spread 10 < 90");
         for c in &mut cells {
             c.overall_auc = Some(Est { mean: 50.0, se: 10.0 });
         }
-        let auc = claim5(Some(&Figure { cells, curves: None })).expect("computes");
+        let auc = claim5(Some(&Figure { cells, curves: None, ran: Ran::Unrecorded })).expect("computes");
         assert!(auc.measure.contains("area under the curve"));
         assert_eq!(auc.word, Word::NotSupported, "equal areas: no difference");
     }

@@ -165,6 +165,25 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
         let _ = writeln!(p, "| {} | {} | {} | {} | {} |", c.id, c.paper, word(f), word(d), measure);
     }
 
+    p += "\n## What ran\n\nFrom each figure's `runs.csv` (its provenance columns: task, δt, scheme, b, m, γ, λ, \
+          protocol, truncation, dynamics, actors, seed, physics steps, build and kernel per run). A row that did \
+          not run as its preset says is refused (`learner report` fails), so a faithful verdict comes only from \
+          runs of the authors' experiment.\n\n| figure | preset | what ran |\n|---|---|---|\n";
+    for fig in FIGURES {
+        for (preset, _) in PRESETS {
+            let Some(f) = Figure::load(figures, fig, preset)? else { continue };
+            let ran = match &f.ran {
+                claims::Ran::Recorded { runs, builds, kernels } => {
+                    format!("{runs} runs; build {}; kernel {}", builds.join(", "), kernels.join(", "))
+                }
+                claims::Ran::Unrecorded => "not recorded: the runs CSV predates the provenance columns (a build \
+                                            before the canonical kernel, whose bits depend on the CPU's SIMD)"
+                    .to_owned(),
+            };
+            let _ = writeln!(p, "| {fig} | `{preset}` | {ran} |");
+        }
+    }
+
     p += "\n## Where the two experiments disagree\n\n";
     let (mut compared, mut any) = (0, false);
     for (c, [f, d]) in CLAIMS.iter().zip(&all) {
@@ -176,7 +195,7 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
             any = true;
             let _ = writeln!(
                 p,
-                "- **{}**: faithful *{}*, default *{}*. Most likely reason: {}.",
+                "- **{}**: faithful *{}*, default *{}*. Hypothesis, not tested by a committed ablation: {}.",
                 capitalised(&c.name()),
                 f.word.text(),
                 d.word.text(),
@@ -214,9 +233,9 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
             differs.join(", ")
         );
     }
-    p += "\nWhere a faithful verdict still differs from the paper's claim, the engine is not the \
-          explanation any more: the remaining differences are the quick scale (seeds, budget, the batch-time \
-          grid) and rapier's integrator against Bullet's (docs/physics.md).\n";
+    p += "\nNo experiment here has yet tested why a faithful verdict differs from the paper's claim: the \
+          quick scale (seeds, budget, the batch-time grid) and the engine (rapier against Bullet, \
+          docs/physics.md) are both candidates, neither is ruled out.\n";
 
     p += "\n## Numbers\n";
     for (c, [f, d]) in CLAIMS.iter().zip(&all) {

@@ -28,6 +28,26 @@ pub enum ReportError {
         /// What is wrong.
         problem: String,
     },
+    /// A run of a figure did not run as its preset says (a faithful verdict from a row
+    /// that did not run the authors' experiment).
+    #[error(
+        "{path} line {line}: `{column}` = {value:?}, but preset `{preset}` runs `{column}` = {expected:?}; \
+         its verdicts would not be the preset's"
+    )]
+    NotAsPreset {
+        /// The runs CSV.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// The column.
+        column: String,
+        /// What the row has.
+        value: String,
+        /// The preset.
+        preset: String,
+        /// What the preset runs.
+        expected: String,
+    },
     /// The committed page differs from what the CSVs give (`--check`).
     #[error("{path} is not what `learner report` makes from the committed CSVs; rerun `make results`")]
     Stale {
@@ -55,6 +75,11 @@ impl Table {
         let header = lines.next().unwrap_or("").split(',').map(str::to_owned).collect();
         let rows = lines.filter(|l| !l.trim().is_empty()).map(|l| l.split(',').map(str::to_owned).collect()).collect();
         Ok(Some(Table { path: path.to_owned(), header, rows }))
+    }
+
+    /// The file read.
+    pub fn path(&self) -> &Path {
+        &self.path
     }
 
     /// Number of data rows.

@@ -169,6 +169,90 @@ pub struct RunResult {
     pub curve: Vec<f64>,
     /// The run finished (`done` marker present).
     pub finished: bool,
+    /// What ran, from the run's `meta.json` and `done` marker (`None` when not finished).
+    pub ran: Option<WhatRan>,
+}
+
+/// What a finished run ran, as its own files record it: the columns of `runs.csv` after
+/// the results, so a committed CSV says how every row was made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WhatRan {
+    /// `(column, value)` in [`WHAT_RAN_COLUMNS`] order; `unrecorded` where the run's files
+    /// do not say (a run folder from before the field existed).
+    pub fields: Vec<String>,
+}
+
+/// The provenance columns of `runs.csv`.
+pub const WHAT_RAN_COLUMNS: [&str; 20] = [
+    "task",
+    "cycle_time_ms",
+    "scheme",
+    "batch_size_dt",
+    "minibatch_size_dt",
+    "num_minibatches",
+    "gamma_dt",
+    "gae_lambda_dt",
+    "protocol",
+    "truncation",
+    "dynamics",
+    "actors",
+    "run_seed",
+    "total_physics_steps",
+    "physics_steps_run",
+    "build_commit",
+    "build_digest",
+    "kernel_path",
+    "kernel_order",
+    "bits_comparable",
+];
+
+impl WhatRan {
+    /// Reads `run_dir`'s `meta.json` and `done` marker; `rows` is its metrics (for the
+    /// physics steps it actually ran).
+    fn read(run_dir: &Path, rows: &[UpdateEpisodes]) -> WhatRan {
+        let meta: serde_json::Value = std::fs::read_to_string(run_dir.join("meta.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(serde_json::Value::Null);
+        let at = |path: &[&str]| -> String {
+            let mut v = &meta;
+            for k in path {
+                v = &v[*k];
+            }
+            match v {
+                serde_json::Value::String(s) => s.clone(),
+                serde_json::Value::Null => "unrecorded".into(),
+                other => other.to_string(),
+            }
+        };
+        let marker = super::state::Marker::read(run_dir);
+        let build = marker.as_ref().map(|m| &m.build);
+        let steps = rows.last().map_or("unrecorded".into(), |u| format!("{}", u.physics_steps));
+        let fields = vec![
+            at(&["resolved", "config", "task"]),
+            at(&["resolved", "config", "cycle_time_ms"]),
+            at(&["resolved", "config", "scheme"]),
+            at(&["resolved", "hp", "batch_size"]),
+            at(&["resolved", "hp", "minibatch_size"]),
+            at(&["resolved", "hp", "num_minibatches"]),
+            at(&["resolved", "hp", "gamma"]),
+            at(&["resolved", "hp", "gae_lambda"]),
+            at(&["protocol"]),
+            at(&["truncation"]),
+            at(&["dynamics"]),
+            at(&["resolved", "config", "actors"]),
+            at(&["resolved", "config", "seed"]),
+            at(&["resolved", "config", "total_physics_steps"]),
+            steps,
+            build.map_or("unrecorded".into(), |b| b.git_hash.clone()),
+            build.and_then(|b| b.digest.clone()).unwrap_or_else(|| "unrecorded".into()),
+            at(&["kernel", "path"]),
+            at(&["kernel", "order"]),
+            at(&["kernel", "bits_comparable"]),
+        ];
+        debug_assert_eq!(fields.len(), WHAT_RAN_COLUMNS.len());
+        WhatRan { fields }
+    }
 }
 
 /// One cell's aggregate.
@@ -216,6 +300,7 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
                 episodes: 0,
                 curve: vec![f64::NAN; CURVE_BINS],
                 finished: false,
+                ran: None,
             });
             continue;
         }
@@ -227,6 +312,7 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
             episodes: rows.iter().map(|u| u.episodes).sum(),
             curve: binned_curve(&rows, r.physics_steps as f64, CURVE_BINS),
             finished: true,
+            ran: Some(WhatRan::read(&dir, &rows)),
         });
     }
     let mut cells = Vec::with_capacity(plan.cells.len());
@@ -304,15 +390,19 @@ pub fn summary_csv(s: &Summary) -> String {
     out
 }
 
-/// `runs.csv`: one row per run.
+/// `runs.csv`: one row per run: its results, then what ran ([`WHAT_RAN_COLUMNS`]; empty for
+/// a run that has not finished).
 pub fn runs_csv(plan: &Plan, s: &Summary) -> String {
-    let mut out = String::from(
-        "run_id,cell,seed,finished,episodes,overall_average_return,final_return,overall_average_return_auc\n",
+    let mut out = format!(
+        "run_id,cell,seed,finished,episodes,overall_average_return,final_return,overall_average_return_auc,{}\n",
+        WHAT_RAN_COLUMNS.join(",")
     );
+    let blank = vec![String::new(); WHAT_RAN_COLUMNS.len()];
     for (p, r) in plan.runs.iter().zip(&s.runs) {
+        let ran = r.ran.as_ref().map_or(&blank, |w| &w.fields);
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{}",
             p.run_id,
             plan.cells[p.cell].key,
             p.seed,
@@ -320,7 +410,8 @@ pub fn runs_csv(plan: &Plan, s: &Summary) -> String {
             r.episodes,
             num(r.overall),
             num(r.final_return),
-            num(r.overall_auc)
+            num(r.overall_auc),
+            ran.join(",")
         );
     }
     out
