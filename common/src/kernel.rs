@@ -285,9 +285,15 @@ pub fn matmul_on(
 }
 
 /// The product with `R` rows × `C` column chunks of accumulators at a time; the tails use
-/// fewer. The order of every element's sum is the same for any `R`, `C`.
+/// fewer. Products narrower than a chunk (the 1- and 2-wide output layers) go across rows
+/// instead ([`narrow`]). The order of every element's sum is the same for any blocking.
 #[inline(always)]
 fn product<const R: usize, const C: usize>(p: &Mm<'_>, dst: &mut [f32]) {
+    match p.n {
+        1 => return narrow::<1>(p, dst),
+        2 => return narrow::<2>(p, dst),
+        _ => {}
+    }
     let mut i = 0;
     while i + R <= p.m {
         columns::<R, C>(p, i, dst);
@@ -312,6 +318,74 @@ fn columns<const R: usize, const C: usize>(p: &Mm<'_>, i0: usize, dst: &mut [f32
     }
     if j < p.n {
         block::<R, 1>(p, i0, j, p.n - j, dst);
+    }
+}
+
+/// A product `N` columns wide. Where the lhs's rows are contiguous for a fixed k (`a_rs ==
+/// 1`: the transposed lhs of a weight gradient) the lanes run across `W` rows; otherwise
+/// 8 rows at a time in scalar FMAs (independent chains, so the CPU overlaps them).
+#[inline(always)]
+fn narrow<const N: usize>(p: &Mm<'_>, dst: &mut [f32]) {
+    let mut i = 0;
+    if p.a_rs == 1 {
+        while i + W <= p.m {
+            let mut acc = [[0f32; W]; N];
+            if p.accumulate {
+                for (j, a) in acc.iter_mut().enumerate() {
+                    for (l, v) in a.iter_mut().enumerate() {
+                        *v = dst[(i + l) * p.d_rs + j];
+                    }
+                }
+            }
+            for kk in 0..p.k {
+                let at = kk * p.a_cs + i;
+                let x: &[f32; W] = p.a[at..at + W].try_into().expect("a chunk is W floats");
+                let brow = &p.b[kk * p.b_rs..kk * p.b_rs + N];
+                for (a, &y) in acc.iter_mut().zip(brow) {
+                    for (v, &xl) in a.iter_mut().zip(x) {
+                        *v = xl.mul_add(y, *v);
+                    }
+                }
+            }
+            for (j, a) in acc.iter().enumerate() {
+                for (l, &v) in a.iter().enumerate() {
+                    dst[(i + l) * p.d_rs + j] = v;
+                }
+            }
+            i += W;
+        }
+    }
+    while i + 8 <= p.m {
+        narrow_rows::<8, N>(p, i, dst);
+        i += 8;
+    }
+    while i < p.m {
+        narrow_rows::<1, N>(p, i, dst);
+        i += 1;
+    }
+}
+
+#[inline(always)]
+fn narrow_rows<const R: usize, const N: usize>(p: &Mm<'_>, i0: usize, dst: &mut [f32]) {
+    let mut acc = [[0f32; N]; R];
+    if p.accumulate {
+        for (r, a) in acc.iter_mut().enumerate() {
+            let at = (i0 + r) * p.d_rs;
+            a.copy_from_slice(&dst[at..at + N]);
+        }
+    }
+    for kk in 0..p.k {
+        let brow: &[f32; N] = p.b[kk * p.b_rs..kk * p.b_rs + N].try_into().expect("a row is N floats");
+        for (r, a) in acc.iter_mut().enumerate() {
+            let x = p.a[(i0 + r) * p.a_rs + kk * p.a_cs];
+            for (v, &y) in a.iter_mut().zip(brow) {
+                *v = x.mul_add(y, *v);
+            }
+        }
+    }
+    for (r, a) in acc.iter().enumerate() {
+        let at = (i0 + r) * p.d_rs;
+        dst[at..at + N].copy_from_slice(a);
     }
 }
 
@@ -680,6 +754,42 @@ mod tests {
         if !KernelPath::Avx512.is_available() {
             let e = parse_path(Some("avx512")).unwrap_err().to_string();
             assert!(e.contains("does not have"), "{e}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use super::*;
+
+    #[test]
+    #[ignore = "timing, not a check: cargo test --release -p dtppo-common kernel_speed -- --ignored --nocapture"]
+    fn kernel_speed() {
+        for &(m, n, k, tr) in &[
+            (40usize, 64usize, 64usize, false),
+            (40, 64, 9, false),
+            (40, 2, 64, false),
+            (64, 64, 40, true),
+            (64, 2, 40, true),
+            (9, 64, 40, true),
+        ] {
+            let a = vec![0.01f32; m * k];
+            let b = vec![0.02f32; k * n];
+            let mut d = vec![0f32; m * n];
+            let (a_rs, a_cs) = if tr { (1, m) } else { (k, 1) };
+            for path in KernelPath::available() {
+                let reps = 20000;
+                let t = std::time::Instant::now();
+                for _ in 0..reps {
+                    matmul_on(path, m, n, k, &mut d, n, &a, a_rs, a_cs, &b, n, true);
+                }
+                let s = t.elapsed().as_secs_f64() / reps as f64;
+                println!(
+                    "{m}x{n}x{k} tr {tr} {path}: {:.2} µs, {:.1} GFLOP/s",
+                    s * 1e6,
+                    2.0 * (m * n * k) as f64 / s / 1e9
+                );
+            }
         }
     }
 }
