@@ -3,6 +3,7 @@ mod e2e;
 mod learning;
 mod protocol;
 mod slurm;
+mod stats;
 mod sweep;
 mod tasks;
 

@@ -1,10 +1,8 @@
 //! The paper's claims as computations over a preset's figures: each gives a verdict, the
 //! measure it uses and the numbers behind it (written to `claims.csv` and the page).
 
+use super::stats::{ALPHA, holm};
 use super::table::{CellRow, Est, ReportError, Table, cells, curve_at};
-
-/// |z| at or above this is a real difference.
-pub const Z_REAL: f64 = 2.0;
 
 /// Where a claim's "learns slower" is read off the learning curves, in physics steps.
 pub const EARLY_STEPS: f64 = 1_000_000.0;
@@ -126,14 +124,18 @@ impl Figure {
 /// What the numbers say about a claim.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Word {
-    /// Every part of the claim holds at |z| ≥ 2.
+    /// Every part of the claim holds: Welch's test decides it at α = 0.05 (two-sided) in
+    /// the claimed direction.
     Supported,
     /// Some parts hold, others do not.
     Partly,
-    /// The claimed difference is not there (|z| < 2).
+    /// Decided against the claim where the claim is "at most"/"at least" a count (more
+    /// than a quarter of the pairs decided the other way).
     NotSupported,
-    /// The opposite difference is there (z ≥ 2 the other way).
+    /// The opposite difference is decided (p < α the other way).
     Opposite,
+    /// Neither direction decided at this n (p ≥ α): more seeds may decide it.
+    Undecided,
     /// The figure was not run at this preset.
     NotRun,
 }
@@ -146,6 +148,7 @@ impl Word {
             Word::Partly => "partly supported",
             Word::NotSupported => "not supported",
             Word::Opposite => "opposite found",
+            Word::Undecided => "undecided",
             Word::NotRun => "not run",
         }
     }
@@ -166,7 +169,7 @@ impl Quantity {
     }
 
     fn count(name: impl Into<String>, n: usize) -> Quantity {
-        Quantity { name: name.into(), value: Est { mean: n as f64, se: f64::NAN } }
+        Quantity { name: name.into(), value: Est::plain(n as f64, f64::NAN) }
     }
 
     /// `+1.2 ± 0.3 (z +4.0)`, a bare count, or a value without a standard error to 0.1.
@@ -177,7 +180,10 @@ impl Quantity {
         } else if v.se.is_nan() {
             format!("{:.1}", v.mean)
         } else if self.name.contains(" − ") {
-            format!("{:+.1} ± {:.1} (z {:+.1})", v.mean, v.se, v.z())
+            let (lo, hi) = v.ci95();
+            let p = v.p();
+            let p = if p < 0.001 { "< 0.001".to_owned() } else { format!("{p:.3}") };
+            format!("{:+.1} ± {:.1} (95 % CI {lo:+.1} to {hi:+.1}; df {:.1}, p {p})", v.mean, v.se, v.df())
         } else {
             format!("{:.1} ± {:.1}", v.mean, v.se)
         }
@@ -206,18 +212,19 @@ impl Verdict {
 fn both(a: bool, b: bool) -> Word {
     match (a, b) {
         (true, true) => Word::Supported,
-        (false, false) => Word::NotSupported,
+        (false, false) => Word::Undecided,
         _ => Word::Partly,
     }
 }
 
-fn one_sided(z: f64) -> Word {
-    if z <= -Z_REAL {
+/// A claim that `d` is negative: decided below 0, decided above 0, or neither.
+fn one_sided(d: Est) -> Word {
+    if d.below() {
         Word::Supported
-    } else if z >= Z_REAL {
+    } else if d.above() {
         Word::Opposite
     } else {
-        Word::NotSupported
+        Word::Undecided
     }
 }
 
@@ -248,48 +255,61 @@ pub fn claim1(fig1: Option<&Figure>) -> Result<Verdict, ReportError> {
     else {
         return Ok(Verdict::not_run(MEASURE));
     };
-    let d = l.minus(r);
+    // curves.csv has no n: the curve points have the cells' seeds.
+    let d = Est::of_cell(l.mean, l.se, large.seeds).minus(Est::of_cell(r.mean, r.se, reference.seeds));
     numbers.push(Quantity::est(format!("return at 1 M steps δt {hi} − δt 16"), d));
-    let early_ok = d.z() <= -Z_REAL;
     let seeds = [small, reference, large].iter().map(|c| c.seeds).min().unwrap_or(0);
-    Ok(Verdict { word: both(d_final.z() <= -Z_REAL, early_ok), measure: MEASURE, numbers, seeds })
+    Ok(Verdict { word: both(d_final.below(), d.below()), measure: MEASURE, numbers, seeds })
 }
 
 /// Claim 2 (Fig. 3): with δt-aware hyper-parameters, at every batch time a smaller δt does
-/// at least as well as a larger one: counts the pairs where it is worse by ≥ 2 SE.
+/// at least as well as a larger one. Decided by one pooled contrast, the smallest δt − δt0
+/// over every batch time: decided below 0 is the opposite of the claim, above 0 supports
+/// it. Beside it, every (δt < δt′, T) pair with Holm's correction over the family.
 pub fn claim2(fig3: Option<&Figure>) -> Result<Verdict, ReportError> {
-    const MEASURE: &str = "overall average return";
+    const MEASURE: &str = "overall average return, smallest δt − δt 16 pooled over every T; Holm-corrected pairs";
     let Some(f) = fig3 else { return Ok(Verdict::not_run(MEASURE)) };
     let dts = f.dts();
     let lo = dts.first().copied().unwrap_or(f64::NAN);
-    let (mut pairs, mut bad, mut bad_lo, mut bad_final) = (0, 0, 0, 0);
+    let (mut pairs, mut finals, mut at_lo) = (Vec::new(), Vec::new(), Vec::new());
     for t in f.batch_times() {
         for (i, &a) in dts.iter().enumerate() {
             for &b in &dts[i + 1..] {
                 let (Some(ca), Some(cb)) = (f.cell(None, a, Some(t)), f.cell(None, b, Some(t))) else { continue };
-                pairs += 1;
-                if ca.overall.minus(cb.overall).z() <= -Z_REAL {
-                    bad += 1;
-                    bad_lo += usize::from(a == lo);
-                }
-                bad_final += usize::from(ca.final_return.minus(cb.final_return).z() <= -Z_REAL);
+                pairs.push(ca.overall.minus(cb.overall));
+                finals.push(ca.final_return.minus(cb.final_return));
+                at_lo.push(a == lo);
             }
         }
     }
-    let word = if pairs == 0 {
-        Word::NotRun
-    } else if bad == 0 {
-        Word::Supported
-    } else if bad * 4 <= pairs {
-        Word::Partly
-    } else {
-        Word::NotSupported
+    let diffs: Vec<Est> = f
+        .batch_times()
+        .into_iter()
+        .filter_map(|t| Some(f.cell(None, lo, Some(t))?.overall.minus(f.cell(None, 16.0, Some(t))?.overall)))
+        .collect();
+    if pairs.is_empty() || diffs.is_empty() {
+        return Ok(Verdict::not_run(MEASURE));
+    }
+    let pooled = Est::pooled(&diffs);
+    let lower = |v: &[Est]| -> Vec<bool> {
+        let adj = holm(&v.iter().map(|d| d.p()).collect::<Vec<_>>());
+        v.iter().zip(adj).map(|(d, p)| d.mean < 0.0 && p < ALPHA).collect()
+    };
+    let (bad, bad_final) = (lower(&pairs), lower(&finals));
+    let count = |v: &[bool]| v.iter().filter(|&&b| b).count();
+    let bad_lo = bad.iter().zip(&at_lo).filter(|&(&b, &l)| b && l).count();
+    let word = match one_sided(pooled) {
+        // The claim is "at least as well": a smaller δt decided lower is its opposite.
+        Word::Supported => Word::Opposite,
+        Word::Opposite => Word::Supported,
+        w => w,
     };
     let numbers = vec![
-        Quantity::count("(δt < δt′, T) pairs", pairs),
-        Quantity::count("pairs where the smaller δt is lower by ≥ 2 SE", bad),
+        Quantity::est(format!("δt {lo} − δt 16, pooled over every T"), pooled),
+        Quantity::count("(δt < δt′, T) pairs", pairs.len()),
+        Quantity::count("pairs where the smaller δt is lower (Holm, α 0.05)", count(&bad)),
         Quantity::count(format!("of them with δt = {lo}"), bad_lo),
-        Quantity::count("pairs lower by ≥ 2 SE on final return", bad_final),
+        Quantity::count("pairs lower on final return (Holm, α 0.05)", count(&bad_final)),
     ];
     Ok(Verdict { word, measure: MEASURE, numbers, seeds: f.min_seeds() })
 }
@@ -327,7 +347,7 @@ pub fn claim3(fig6: Option<&Figure>, fig3: Option<&Figure>) -> Result<Verdict, R
             numbers.push(Quantity::est(format!("final return δt {dt}, T {big:?} s: Fig. 6 − Fig. 3"), d));
         }
     }
-    let word = primary.map_or(Word::NotRun, |d| one_sided(d.z()));
+    let word = primary.map_or(Word::NotRun, one_sided);
     Ok(Verdict { word, measure: MEASURE, numbers, seeds: a.min_seeds().min(b.min_seeds()) })
 }
 
@@ -348,7 +368,7 @@ pub fn claim4(fig7: Option<&Figure>, fig3: Option<&Figure>) -> Result<Verdict, R
             numbers.push(Quantity::est(format!("final return δt {dt}: Fig. 7 − Fig. 3"), d));
         }
     }
-    let word = primary.map_or(Word::NotRun, |d| one_sided(d.z()));
+    let word = primary.map_or(Word::NotRun, one_sided);
     Ok(Verdict { word, measure: MEASURE, numbers, seeds: a.min_seeds().min(b.min_seeds()) })
 }
 
@@ -376,7 +396,7 @@ pub fn claim5(fig4: Option<&Figure>) -> Result<Verdict, ReportError> {
         numbers.push(Quantity::est(format!("{scheme}: worst δt ({})", w.dt), value(w)));
         numbers.push(Quantity {
             name: format!("{scheme}: spread across δt"),
-            value: Est { mean: top - value(w).mean, se: f64::NAN },
+            value: Est::plain(top - value(w).mean, f64::NAN),
         });
         for c in &mine {
             if auc {
@@ -389,7 +409,7 @@ pub fn claim5(fig4: Option<&Figure>) -> Result<Verdict, ReportError> {
     }
     let d = worst[1].minus(worst[0]);
     numbers.insert(0, Quantity::est("worst δt: δt-aware − default", d));
-    let word = both(d.z() >= Z_REAL, spread[1] < spread[0]);
+    let word = both(d.above(), spread[1] < spread[0]);
     Ok(Verdict { word, measure, numbers, seeds: f.min_seeds() })
 }
 
@@ -399,7 +419,7 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
     const MEASURE: &str = "overall average return, best b per δt − b = 2000";
     let Some(f) = fig2 else { return Ok(Verdict::not_run(MEASURE)) };
     let mut numbers = Vec::new();
-    let (mut better, mut n) = (0, 0);
+    let mut diffs = Vec::new();
     for dt in f.dts() {
         let at: Vec<&CellRow> = f.cells.iter().filter(|c| c.dt == dt).collect();
         let (Some(def), Some(best)) = (
@@ -410,17 +430,21 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
         };
         let d = best.overall.minus(def.overall);
         numbers.push(Quantity::est(format!("δt {dt} (best b {}): tuned − default", best.batch_size), d));
-        n += 1;
-        better += usize::from(d.z() >= Z_REAL);
+        diffs.push(d);
     }
+    // Holm over the δt values; a δt whose best b is the default gives 0 ± 0 (p NaN: not better).
+    let adj = holm(&diffs.iter().map(|d| d.p()).collect::<Vec<_>>());
+    let better = diffs.iter().zip(&adj).filter(|&(d, &p)| d.mean > 0.0 && p < ALPHA).count();
+    let n = diffs.len();
+    numbers.push(Quantity::count("δt where tuned is higher (Holm, α 0.05)", better));
     let word = if n == 0 {
         Word::NotRun
-    } else if better * 2 >= n {
+    } else if better * 2 > n {
         Word::Supported
     } else if better > 0 {
         Word::Partly
     } else {
-        Word::NotSupported
+        Word::Undecided
     };
     Ok(Verdict { word, measure: MEASURE, numbers, seeds: f.min_seeds() })
 }
@@ -437,9 +461,9 @@ mod tests {
             batch_size: 2000,
             batch_time_s: t,
             seeds: 5,
-            overall: Est { mean: overall.0, se: overall.1 },
+            overall: Est::of_cell(overall.0, overall.1, 5),
             overall_auc: None,
-            final_return: Est { mean: fin.0, se: fin.1 },
+            final_return: Est::of_cell(fin.0, fin.1, 5),
         }
     }
 
@@ -479,22 +503,26 @@ mod tests {
     }
 
     #[test]
-    fn claim2_counts_pairs_where_the_smaller_dt_is_lower_by_two_se() {
-        // At T = 8: δt 2 is 3 below δt 4 (z = −3/√2·… < −2), δt 4 vs 8 within noise.
+    fn claim2_pools_smallest_against_dt0_and_counts_holm_corrected_pairs() {
+        // At T = 8, n = 5 each: δt 2 is 3–4 below the others (t −4.2 to −5.7, df 8); the
+        // others are within 1 of each other (|t| ≤ 1.4).
         let f = Figure {
             cells: vec![
-                cell(2.0, "dt-aware", 8.0, (0.0, 1.0), (0.0, 1.0)),
-                cell(4.0, "dt-aware", 8.0, (3.0, 1.0), (0.0, 1.0)),
-                cell(8.0, "dt-aware", 8.0, (3.5, 1.0), (0.0, 1.0)),
+                cell(2.0, "dt-aware", 8.0, (0.0, 0.5), (0.0, 1.0)),
+                cell(4.0, "dt-aware", 8.0, (3.0, 0.5), (0.0, 1.0)),
+                cell(8.0, "dt-aware", 8.0, (3.5, 0.5), (0.0, 1.0)),
+                cell(16.0, "dt-aware", 8.0, (4.0, 0.5), (0.0, 1.0)),
             ],
             curves: None,
             ran: Ran::Unrecorded,
         };
         let v = claim2(Some(&f)).expect("computes");
         let n: Vec<f64> = v.numbers.iter().map(|q| q.value.mean).collect();
-        // Pairs (2,4), (2,8), (4,8); (2,4): z = −3/√2 = −2.12, (2,8): −2.47, (4,8): −0.35.
-        assert_eq!(n, vec![3.0, 2.0, 2.0, 0.0]);
-        assert_eq!(v.word, Word::NotSupported, "2 of 3 pairs violate: more than a quarter");
+        // Pooled δt 2 − δt 16 = −4; 6 pairs; Holm keeps the three with δt 2 (raw p 0.0005,
+        // 0.001, 0.003 × 6, 5, 4 < 0.05) and none of the others (raw p ≥ 0.2).
+        assert_eq!(n, vec![-4.0, 6.0, 3.0, 3.0, 0.0]);
+        assert!((v.numbers[0].value.df() - 8.0).abs() < 1e-9);
+        assert_eq!(v.word, Word::Opposite, "a smaller δt decided lower is the claim's opposite");
     }
 
     #[test]
@@ -531,19 +559,20 @@ mod tests {
             claim5(Some(&Figure { cells: cells.clone(), curves: None, ran: Ran::Unrecorded })).expect("computes");
         assert_eq!(per_episode.word, Word::Supported, "worst 80 vs 10: z 4.9; spread 10 < 90");
         for c in &mut cells {
-            c.overall_auc = Some(Est { mean: 50.0, se: 10.0 });
+            c.overall_auc = Some(Est::of_cell(50.0, 10.0, 5));
         }
         let auc = claim5(Some(&Figure { cells, curves: None, ran: Ran::Unrecorded })).expect("computes");
         assert!(auc.measure.contains("area under the curve"));
-        assert_eq!(auc.word, Word::NotSupported, "equal areas: no difference");
+        assert_eq!(auc.word, Word::Undecided, "equal areas: no difference decided");
     }
 
     #[test]
     fn quantities_show_counts_whole_and_other_values_to_a_tenth() {
-        let q = |mean: f64, se: f64, name: &str| Quantity::est(name, Est { mean, se }).show();
+        let q = |mean: f64, se: f64, name: &str| Quantity::est(name, Est::of_cell(mean, se, 5)).show();
         assert_eq!(q(60.0, f64::NAN, "pairs"), "60");
         assert_eq!(q(4924.358145230017, f64::NAN, "default: spread across δt"), "4924.4");
-        assert_eq!(q(3.64, 1.61, "a − b"), "+3.6 ± 1.6 (z +2.3)");
+        // t 2.26 with df 4: p 0.087 (scipy.stats.t.sf(3.64/1.61, 4)·2), t(0.975, 4) = 2.776.
+        assert_eq!(q(3.64, 1.61, "a − b"), "+3.6 ± 1.6 (95 % CI -0.8 to +8.1; df 4.0, p 0.087)");
         assert_eq!(q(948.91, 43.8, "worst"), "948.9 ± 43.8");
     }
 }

@@ -5,6 +5,7 @@
 //! and fails when the committed one differs.
 
 pub mod claims;
+pub mod stats;
 pub mod table;
 
 use std::fmt::Write as _;
@@ -123,12 +124,23 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
         all.push([a, b]);
     }
 
-    let mut csv = String::from("claim,preset,quantity,value,se,z\n");
+    let mut csv = String::from("claim,preset,quantity,value,se,t,df,p,ci95_low,ci95_high\n");
     for (c, pair) in CLAIMS.iter().zip(&all) {
         for ((preset, _), v) in PRESETS.iter().zip(pair) {
             for q in &v.numbers {
-                let z = if q.value.se.is_nan() { f64::NAN } else { q.value.z() };
-                let _ = writeln!(csv, "{},{preset},\"{}\",{},{},{}", c.id, q.name, q.value.mean, q.value.se, z);
+                let e = q.value;
+                let z = if e.se.is_nan() { f64::NAN } else { e.z() };
+                let (lo, hi) = e.ci95();
+                let _ = writeln!(
+                    csv,
+                    "{},{preset},\"{}\",{},{},{z},{},{},{lo},{hi}",
+                    c.id,
+                    q.name,
+                    e.mean,
+                    e.se,
+                    e.df(),
+                    e.p()
+                );
             }
         }
     }
@@ -145,8 +157,13 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
     p += "- **dtppo default** (`PRESET=quick`): what a user gets. Two actors; exactly b_δt transitions per \
           update, episodes running on across batches; time-limit ends bootstrap; the geometry of \
           `environments.md` (`--protocol exact-batch --truncation bootstrap --dynamics geometry`).\n\n";
-    p += "A difference is called real at |z| ≥ 2, z being the difference over its combined standard error \
-          over seeds. The **overall average return** is the paper's measure: the mean return over the whole \
+    p += "How a verdict is decided (pre-declared in docs/experiments.md, \"How a verdict is decided\"): each \
+          claim has one deciding contrast of cell means over seeds, tested with Welch's t (Welch–Satterthwaite \
+          degrees of freedom) at α = 0.05, two-sided. Decided in the claimed direction: **supported**; the \
+          other way: **opposite found**; neither: **undecided** at that n (more seeds may decide it). A claim of \
+          two parts with one decided is **partly supported**. Families of pairs are corrected with Holm's \
+          method. Every difference is printed with its standard error, 95 % interval, df and p. The \
+          **overall average return** is the paper's measure: the mean return over the whole \
           run. The **final return** is the mean over the last 10 % of the budget. For the double pendulum, \
           whose episodes vary in length, the overall average return is computed both as the paper's area \
           under the learning curve over physics steps and as the per-episode mean; the verdict says which \
@@ -157,6 +174,8 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
         let word = |v: &Verdict| {
             if v.word == Word::NotRun {
                 "not run yet".to_owned()
+            } else if v.word == Word::Undecided {
+                format!("**undecided** at n = {} seeds", v.seeds)
             } else {
                 format!("**{}** ({} seeds)", v.word.text(), v.seeds)
             }

@@ -125,22 +125,36 @@ impl Table {
     }
 }
 
-/// A value with its standard error over seeds.
+/// A value with its standard error over seeds, and what Welch's degrees of freedom need.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Est {
     /// Mean.
     pub mean: f64,
     /// Standard error.
     pub se: f64,
+    /// Σ over the cell means in it of (c²·se²)² / (n − 1), c its coefficient: the
+    /// Welch–Satterthwaite denominator, so that df = se⁴ / `dfw` (NaN when unknown).
+    pub dfw: f64,
 }
 
 impl Est {
-    /// `self − other`, standard errors combined as independent.
-    pub fn minus(self, other: Est) -> Est {
-        Est { mean: self.mean - other.mean, se: self.se.hypot(other.se) }
+    /// A cell's mean over `n` seeds with standard error `se`.
+    pub fn of_cell(mean: f64, se: f64, n: usize) -> Est {
+        let dfw = if n >= 2 { se.powi(4) / (n - 1) as f64 } else { f64::NAN };
+        Est { mean, se, dfw }
     }
 
-    /// Difference over its standard error.
+    /// A value with a standard error but no degrees of freedom (no test).
+    pub fn plain(mean: f64, se: f64) -> Est {
+        Est { mean, se, dfw: f64::NAN }
+    }
+
+    /// `self − other`, standard errors combined as independent.
+    pub fn minus(self, other: Est) -> Est {
+        Est { mean: self.mean - other.mean, se: self.se.hypot(other.se), dfw: self.dfw + other.dfw }
+    }
+
+    /// Difference over its standard error (Welch's t).
     pub fn z(self) -> f64 {
         self.mean / self.se
     }
@@ -151,7 +165,34 @@ impl Est {
         Est {
             mean: xs.iter().map(|x| x.mean).sum::<f64>() / n,
             se: xs.iter().map(|x| x.se * x.se).sum::<f64>().sqrt() / n,
+            dfw: xs.iter().map(|x| x.dfw).sum::<f64>() / n.powi(4),
         }
+    }
+
+    /// Welch–Satterthwaite degrees of freedom.
+    pub fn df(self) -> f64 {
+        self.se.powi(4) / self.dfw
+    }
+
+    /// Two-sided p of Welch's test that the value is 0.
+    pub fn p(self) -> f64 {
+        super::stats::t_two_sided_p(self.z(), self.df())
+    }
+
+    /// The 95 % interval `(low, high)`.
+    pub fn ci95(self) -> (f64, f64) {
+        let t = super::stats::t_critical(0.05, self.df());
+        (self.mean - t * self.se, self.mean + t * self.se)
+    }
+
+    /// Decided below 0 at [`super::stats::ALPHA`] (two-sided).
+    pub fn below(self) -> bool {
+        self.mean < 0.0 && self.p() < super::stats::ALPHA
+    }
+
+    /// Decided above 0 at [`super::stats::ALPHA`] (two-sided).
+    pub fn above(self) -> bool {
+        self.mean > 0.0 && self.p() < super::stats::ALPHA
     }
 }
 
@@ -182,8 +223,9 @@ pub struct CellRow {
 pub fn cells(t: &Table) -> Result<Vec<CellRow>, ReportError> {
     (0..t.len())
         .map(|i| {
+            let n = t.num(i, "runs")? as usize;
             let est =
-                |m: &str, s: &str| -> Result<Est, ReportError> { Ok(Est { mean: t.num(i, m)?, se: t.num(i, s)? }) };
+                |m: &str, s: &str| -> Result<Est, ReportError> { Ok(Est::of_cell(t.num(i, m)?, t.num(i, s)?, n)) };
             Ok(CellRow {
                 key: t.text(i, "cell")?,
                 dt: t.num(i, "cycle_time_ms")?,
@@ -211,7 +253,7 @@ pub fn curve_at(t: &Table, cell: &str, physics_steps: f64) -> Result<Option<(f64
             continue;
         }
         let x = t.num(i, "physics_steps")?;
-        let e = Est { mean: t.num(i, "episodic_return_mean")?, se: t.num(i, "episodic_return_se")? };
+        let e = Est::plain(t.num(i, "episodic_return_mean")?, t.num(i, "episodic_return_se")?);
         if best.is_none_or(|(bx, _)| (x - physics_steps).abs() < (bx - physics_steps).abs()) {
             best = Some((x, e));
         }
@@ -225,12 +267,16 @@ mod tests {
 
     #[test]
     fn differences_and_pooling_by_hand() {
-        let a = Est { mean: 5.0, se: 3.0 };
-        let b = Est { mean: 1.0, se: 4.0 };
+        let a = Est::of_cell(5.0, 3.0, 5);
+        let b = Est::of_cell(1.0, 4.0, 3);
         let d = a.minus(b);
         assert_eq!((d.mean, d.se, d.z()), (4.0, 5.0, 0.8));
-        let p = Est::pooled(&[Est { mean: 1.0, se: 3.0 }, Est { mean: 3.0, se: 4.0 }]);
+        // Welch–Satterthwaite: 25² / (81/4 + 256/2) = 625 / 148.25.
+        assert!((d.df() - 625.0 / 148.25).abs() < 1e-12);
+        let p = Est::pooled(&[Est::of_cell(1.0, 3.0, 5), Est::of_cell(3.0, 4.0, 5)]);
         assert_eq!((p.mean, p.se), (2.0, 2.5));
+        // Coefficients ½: se² = (9 + 16)/4, dfw = (81/16 + 256/16)/4.
+        assert!((p.df() - (6.25f64 * 6.25) / ((81.0 + 256.0) / 16.0 / 4.0)).abs() < 1e-9);
     }
 
     #[test]

@@ -1,0 +1,110 @@
+//! The statistics of `learner report` (Welch's t with Welch–Satterthwaite df, its 95 %
+//! interval, Holm's correction) against `scipy.stats` on the committed summary CSVs: every
+//! pair of cells of a figure (one Holm family per figure) and pooled contrasts of two pairs.
+//! scipy is installed into a virtual environment under `target/` on first use (CI
+//! included); the test never skips.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use dtppo_tests::{repo_root, run_bounded};
+use learner::report::stats::holm;
+use learner::report::table::{CellRow, Est, Table, cells};
+
+const LIMIT: Duration = Duration::from_secs(900);
+const SCIPY: &str = "scipy==1.17.1";
+
+/// The Python of `target/stats-venv` with scipy, made when missing.
+fn scipy_python() -> PathBuf {
+    let venv = repo_root().join("target").join("stats-venv");
+    let py = venv.join("bin").join("python");
+    let ready = |py: &Path| {
+        Command::new(py)
+            .args(["-c", "import scipy; assert scipy.__version__ == '1.17.1'"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !ready(&py) {
+        let mut c = Command::new("python3");
+        c.args(["-m", "venv", "--clear"]).arg(&venv);
+        let out = run_bounded(c, LIMIT);
+        assert!(
+            out.status.success(),
+            "cannot create {} (needs python3 with venv): {}",
+            venv.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut c = Command::new(&py);
+        c.args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", SCIPY]);
+        let out = run_bounded(c, LIMIT);
+        assert!(
+            out.status.success() && ready(&py),
+            "cannot install {SCIPY} from PyPI into {}: {}",
+            venv.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    py
+}
+
+fn row(out: &mut String, name: &str, family: &str, parts: &[(&CellRow, f64)], e: Est, holm_p: f64) {
+    let join = |f: &dyn Fn(&CellRow, f64) -> String| parts.iter().map(|(c, k)| f(c, *k)).collect::<Vec<_>>().join(";");
+    let (lo, hi) = e.ci95();
+    let _ = writeln!(
+        out,
+        "{name},{family},{},{},{},{},{},{},{},{lo},{hi},{holm_p}",
+        join(&|c, _| format!("{}", c.overall.mean)),
+        join(&|c, _| format!("{}", c.overall.se)),
+        join(&|c, _| format!("{}", c.seeds)),
+        join(&|_, k| format!("{k:?}")),
+        e.z(),
+        e.df(),
+        e.p()
+    );
+}
+
+#[test]
+fn welch_intervals_and_holm_match_scipy_on_the_committed_figures() {
+    let figures = repo_root().join("docs").join("figures");
+    let mut out = String::from("name,family,means,ses,ns,coef,t,df,p,ci_low,ci_high,holm_p\n");
+    let mut files = 0;
+    for entry in std::fs::read_dir(&figures).expect("docs/figures") {
+        let path = entry.expect("entry").path();
+        let Some(stem) = path.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_suffix("-summary.csv")) else {
+            continue;
+        };
+        let t = Table::read(&path).expect("readable").expect("exists");
+        let cs: Vec<CellRow> = cells(&t).expect("cells").into_iter().filter(|c| c.seeds >= 2).collect();
+        files += 1;
+        let mut pairs = Vec::new();
+        for (i, a) in cs.iter().enumerate() {
+            for b in &cs[i + 1..] {
+                pairs.push((a, b, a.overall.minus(b.overall)));
+            }
+        }
+        let adj = holm(&pairs.iter().map(|p| p.2.p()).collect::<Vec<_>>());
+        for ((a, b, e), h) in pairs.iter().zip(&adj) {
+            row(&mut out, &format!("{stem}: {} − {}", a.key, b.key), stem, &[(a, 1.0), (b, -1.0)], *e, *h);
+        }
+        for w in pairs.windows(2).step_by(7) {
+            let e = Est::pooled(&[w[0].2, w[1].2]);
+            let parts = [(w[0].0, 0.5), (w[0].1, -0.5), (w[1].0, 0.5), (w[1].1, -0.5)];
+            row(&mut out, &format!("{stem}: pooled {} and {}", w[0].0.key, w[1].0.key), "", &parts, e, f64::NAN);
+        }
+    }
+    assert!(files >= 10, "only {files} summary CSVs in docs/figures");
+    let input = std::env::temp_dir().join(format!("dtppo-stats-{}.csv", std::process::id()));
+    std::fs::write(&input, &out).expect("write contrasts");
+    let mut c = Command::new(scipy_python());
+    c.arg(repo_root().join("tests").join("stats").join("check.py")).arg(&input);
+    let res = run_bounded(c, LIMIT);
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    let _ = std::fs::remove_file(&input);
+    assert!(res.status.success(), "scipy disagrees:\n{stdout}\n{}", String::from_utf8_lossy(&res.stderr));
+    let rows = out.lines().count() - 1;
+    assert!(stdout.trim_end().ends_with(&format!("ok {rows}")), "{stdout}");
+}
