@@ -11,7 +11,7 @@ ARGS    ?=
 BIN     := target/release
 
 .PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo experiment \
-	experiment-status experiment-aggregate slurm-up slurm-down results
+	experiment-status experiment-aggregate experiment-pack experiment-unpack slurm-up slurm-down results
 
 build:
 	$(CARGO) build --release --bins
@@ -113,10 +113,31 @@ experiment-status: build
 experiment-aggregate: build
 	$(BIN)/learner sweep aggregate $(SWEEP_DIR) $(ARGS)
 
+## Carry a sweep's finished runs across machines and sessions (runs/ is not committed):
+## pack writes docs/sweeps/$(EXP)-$(PRESET).tar.xz with each finished run's done marker,
+## meta.json, config.toml, metrics.csv and checkpoint.json; unpack puts them back under
+## runs/experiments (never over a run folder that exists). A later build then resumes with
+## ARGS=--allow-mixed-builds (runs.csv records each row's build; docs/experiments.md).
+experiment-pack:
+	@mkdir -p docs/sweeps
+	@cd runs/experiments && ls -d $(EXP)-$(PRESET)/runs/*/done 2>/dev/null | sed 's|/done$$||' | \
+		while read d; do for f in done meta.json config.toml metrics.csv checkpoint.json; do echo "$$d/$$f"; done; done | \
+		sort > ../../docs/sweeps/.$(EXP)-$(PRESET).list
+	tar -C runs/experiments -cJf docs/sweeps/$(EXP)-$(PRESET).tar.xz.tmp -T docs/sweeps/.$(EXP)-$(PRESET).list
+	mv docs/sweeps/$(EXP)-$(PRESET).tar.xz.tmp docs/sweeps/$(EXP)-$(PRESET).tar.xz
+	@echo "packed $$(grep -c '/done$$' docs/sweeps/.$(EXP)-$(PRESET).list) finished runs into docs/sweeps/$(EXP)-$(PRESET).tar.xz"; \
+		rm -f docs/sweeps/.$(EXP)-$(PRESET).list
+experiment-unpack:
+	@mkdir -p runs/experiments
+	tar -C runs/experiments --skip-old-files -xJf docs/sweeps/$(EXP)-$(PRESET).tar.xz
+
 ## A one-node Slurm cluster in runs/slurm-cluster (for trying LAUNCHER=slurm here); then
 ## `export SLURM_CONF=$$PWD/runs/slurm-cluster/slurm.conf`.
+## It declares 3 cores (DTPPO_SLURM_CPUS) even on 2: the quick presets' tasks ask for the learner
+## + 2 actors, and here, as with the local launcher, they share the machine's cores. A real
+## cluster declares its real nodes; the sweep checks a task's request against them before submitting.
 slurm-up:
-	scripts/slurm-cluster.sh start runs/slurm-cluster
+	DTPPO_SLURM_CPUS=$$(( $$(nproc) > 3 ? $$(nproc) : 3 )) scripts/slurm-cluster.sh start runs/slurm-cluster
 slurm-down:
 	scripts/slurm-cluster.sh stop runs/slurm-cluster
 

@@ -72,6 +72,13 @@ start() {
     local host cpus mem name
     host=$(hostname -s)
     cpus=$(nproc)
+    # DTPPO_SLURM_CPUS declares more cores than the machine has (make slurm-up: what the
+    # default sweeps ask a task for); slurmd then takes the configured count as given.
+    local overrides=""
+    if [ -n "${DTPPO_SLURM_CPUS:-}" ] && [ "$DTPPO_SLURM_CPUS" -gt "$cpus" ]; then
+        cpus=$DTPPO_SLURM_CPUS
+        overrides="SlurmdParameters=config_overrides"
+    fi
     mem=$(awk '/MemTotal/ {print int($2 / 1024 * 0.9)}' /proc/meminfo)
     name=dtppo$(printf '%s' "$dir" | cksum | cut -d' ' -f1)
     cat >"$dir/slurm.conf" <<EOF
@@ -101,6 +108,7 @@ ReturnToService=2
 MinJobAge=5
 KillWait=5
 SchedulerParameters=sched_interval=2
+$overrides
 NodeName=$host CPUs=$cpus RealMemory=$mem State=UNKNOWN
 PartitionName=debug Nodes=$host Default=YES MaxTime=INFINITE State=UP
 EOF

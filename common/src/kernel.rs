@@ -608,7 +608,12 @@ pub fn col_sums(x: &[f32], out: &mut [f32]) {
 /// # Panics
 /// As [`col_sums`].
 pub fn col_sums_on(path: KernelPath, x: &[f32], out: &mut [f32]) {
-    assert!(!out.is_empty() && x.len() % out.len() == 0, "col_sums: {} floats are not rows of {}", x.len(), out.len());
+    assert!(
+        !out.is_empty() && x.len().is_multiple_of(out.len()),
+        "col_sums: {} floats are not rows of {}",
+        x.len(),
+        out.len()
+    );
     on_path!(path, x86::col_sums_avx512(x, out), x86::col_sums_avx2(x, out), col_sums_body(x, out));
 }
 
@@ -744,7 +749,7 @@ mod tests {
 
     #[test]
     fn a_bad_path_is_refused_by_name() {
-        let e = parse_path(Some("sse9")).unwrap_err().to_string();
+        let e = parse_path(Some("sse9")).expect_err("not a path").to_string();
         assert!(
             e.contains("DTPPO_KERNEL=\"sse9\"") && e.contains("not a kernel path") && e.contains("portable"),
             "{e}"
@@ -752,7 +757,7 @@ mod tests {
         assert_eq!(parse_path(Some("portable")), Ok(KernelPath::Portable));
         assert_eq!(parse_path(None), Ok(KernelPath::best()));
         if !KernelPath::Avx512.is_available() {
-            let e = parse_path(Some("avx512")).unwrap_err().to_string();
+            let e = parse_path(Some("avx512")).expect_err("no AVX-512").to_string();
             assert!(e.contains("does not have"), "{e}");
         }
     }

@@ -147,6 +147,14 @@ struct SweepRunArgs {
     /// Seconds between looks at Slurm's queue.
     #[arg(long, default_value_t = 10.0)]
     poll_s: f64,
+    /// Seconds a task may stay pending for a reason waiting cannot resolve (PartitionConfig,
+    /// PartitionNodeLimit, PartitionTimeLimit, ReqNodeNotAvail, QOSMax…, AssocMax…) before
+    /// the sweep stops watching with an error.
+    #[arg(long, default_value_t = 60.0)]
+    stuck_grace_s: f64,
+    /// Leave such stuck tasks in the queue when the sweep stops watching (default: cancel them).
+    #[arg(long)]
+    leave_stuck: bool,
     /// Nodes of the cluster for the cost projection [default: from sinfo].
     #[arg(long, requires = "cores_per_node")]
     nodes: Option<usize>,
@@ -418,6 +426,8 @@ fn sweep(a: SweepArgs) -> anyhow::Result<ExitCode> {
                     max_attempts: r.max_attempts.max(1),
                     wait: !r.no_wait,
                     poll_s: r.poll_s,
+                    stuck_grace_s: r.stuck_grace_s,
+                    cancel_stuck: !r.leave_stuck,
                 })
             } else {
                 schedule::Launcher::Local { jobs: r.jobs }

@@ -89,12 +89,17 @@ fn slurm_sweep(spec: &Path, out: &Path) -> std::process::Output {
 
 /// A spec of `dts` × 2 seeds, one actor, `steps` physics steps; returns its path and name.
 fn spec(s: &Scratch, dts: &str, steps: u64) -> (PathBuf, String) {
+    spec_with_actors(s, dts, steps, 1)
+}
+
+/// [`spec`] with `actors` actors per run.
+fn spec_with_actors(s: &Scratch, dts: &str, steps: u64, actors: usize) -> (PathBuf, String) {
     let name = s.run_id.replace('.', "-");
     let spec = s.runs_dir.join("tiny.toml");
     let text = format!(
         "name = \"{name}\"\nconfig_dir = \"{}\"\n[figure]\nkind = \"vs-dt\"\n\
          [grid]\ntask = [\"reacher\"]\ncycle_time_ms = [{dts}]\nscheme = [\"default\"]\nbatch_size = [200]\nminibatch_size = [20]\n\
-         [presets.tiny]\nseeds = 2\ntotal_physics_steps = {steps}\nactors = 1\n",
+         [presets.tiny]\nseeds = 2\ntotal_physics_steps = {steps}\nactors = {actors}\n",
         repo_root().join("configs").display()
     );
     std::fs::write(&spec, text).expect("spec should be writable");
@@ -325,4 +330,99 @@ fn slurm_task_killed_mid_run_is_retried_and_the_sweep_completes() {
         debris.len()
     );
     assert!(shm_of(&victim).is_empty(), "no shared-memory debris after the sweep");
+}
+
+/// Cores of the cluster's one node, from `sinfo`.
+fn node_cpus() -> usize {
+    slurm("sinfo", &["-h", "-N", "-o", "%c"]).trim().parse().expect("sinfo %c is a number")
+}
+
+/// This sweep folder's tasks still in the queue, as `squeue` shows them (`state reason`).
+fn queued(job_name_part: &str) -> Vec<String> {
+    slurm("squeue", &["-h", "-r", "-o", "%j %T %r"])
+        .lines()
+        .filter(|l| l.contains(job_name_part))
+        .map(|l| l.split_once(' ').map_or(l, |(_, r)| r).to_owned())
+        .collect()
+}
+
+#[test]
+fn slurm_sweep_that_no_node_can_run_is_refused_before_anything_is_submitted() {
+    // Before: the array was accepted, every task pended with PartitionConfig and the sweep
+    // watched forever ("0/4 done … ETA 6s"; the cost line said "1 at a time").
+    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    let _ = cluster();
+    let cores = node_cpus();
+    let s = Scratch::new("slurm-too-big");
+    // One actor more than the node has cores besides the learner: cores + 1 a task.
+    let (spec, _) = spec_with_actors(&s, "16.0", 50_000, cores);
+    let before = submissions();
+    let o = run_bounded(
+        sweep_cmd(&spec, &s.runs_dir, &["--launcher", "slurm", "--poll-s", "0.5"]),
+        Duration::from_secs(120),
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a sweep no node can run must fail:\n{err}");
+    let asks = format!("each task asks for {} cores", cores + 1);
+    for want in ["nothing was submitted", asks.as_str(), &format!("has {cores}"), "--cpus-per-task", "--partition"] {
+        assert!(err.contains(want), "the refusal names {want:?}:\n{err}");
+    }
+    assert!(err.contains("cannot start (no node has") && !err.contains("at a time"), "cost line:\n{err}");
+    assert_eq!(submissions(), before, "nothing reached slurmctld:\n{err}");
+    // The way out it names works: the same sweep at --cpus-per-task <cores> is accepted.
+    let cpus = cores.to_string();
+    let o = run_bounded(
+        sweep_cmd(&spec, &s.runs_dir, &["--launcher", "slurm", "--no-wait", "--cpus-per-task", &cpus]),
+        Duration::from_secs(120),
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success() && err.contains("submitted array job"), "{err}");
+    let _ = slurm("scancel", &["--name", &s.run_id.replace('.', "-")]);
+    let _ = Command::new("scancel").env("SLURM_CONF", &cluster().conf).args(["-u", "root"]).status();
+}
+
+#[test]
+fn slurm_task_pending_for_a_reason_waiting_cannot_resolve_ends_the_watch() {
+    // A raw sbatch option the pre-submit check does not model (two nodes on a one-node
+    // partition): Slurm accepts the array and leaves it pending (PartitionConfig for an
+    // array task; PartitionNodeLimit for a plain job).
+    // Before: the sweep watched forever.
+    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
+    let _ = cluster();
+    for leave in [false, true] {
+        let s = Scratch::new(if leave { "slurm-stuck-leave" } else { "slurm-stuck" });
+        let (spec, name) = spec(&s, "16.0", 50_000);
+        let mut extra = vec!["--launcher", "slurm", "--poll-s", "0.5", "--sbatch=--nodes=2", "--stuck-grace-s", "3"];
+        if leave {
+            extra.push("--leave-stuck");
+        }
+        let start = Instant::now();
+        let o = run_bounded(sweep_cmd(&spec, &s.runs_dir, &extra), Duration::from_secs(120));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "a stuck sweep must end with an error:\n{err}");
+        assert!(start.elapsed() < Duration::from_secs(100), "it ended by itself, not by the test's limit:\n{err}");
+        let reason = ["PartitionConfig", "PartitionNodeLimit"]
+            .into_iter()
+            .find(|r| err.contains(&format!("is pending: {r}")))
+            .unwrap_or_else(|| panic!("the watch reports the pending reason as soon as Slurm gives it:\n{err}"));
+        let ends = format!("cannot start: task(s) pending for {reason}");
+        for want in ["Slurm will not start it", "ETA cannot start", ends.as_str()] {
+            assert!(err.contains(want), "the watch says {want:?}:\n{err}");
+        }
+        let left = queued(&format!("{name}-tiny"));
+        if leave {
+            assert!(err.contains("left 2 stuck task(s)"), "{err}");
+            assert_eq!(left.len(), 2, "--leave-stuck leaves both tasks queued: {left:?}");
+            assert!(left.iter().all(|l| l.contains(reason)), "{left:?}");
+            let _ = Command::new("scancel").env("SLURM_CONF", &cluster().conf).args(["-u", "root"]).status();
+        } else {
+            assert!(err.contains("cancelled 2 stuck task(s)"), "{err}");
+            // scancel is asynchronous: the tasks leave the queue within moments.
+            let t = Instant::now();
+            while !queued(&format!("{name}-tiny")).is_empty() && t.elapsed() < Duration::from_secs(30) {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            assert!(queued(&format!("{name}-tiny")).is_empty(), "cancelled tasks left the queue");
+        }
+    }
 }

@@ -58,14 +58,14 @@ impl Ran {
             for (column, want) in expected_experiment(preset) {
                 let have = t.text(row, column)?;
                 if have != want {
-                    return Err(ReportError::NotAsPreset {
+                    return Err(ReportError::NotAsPreset(Box::new(super::table::NotAsPreset {
                         path: t.path().to_owned(),
                         line: row + 2,
                         column: column.to_owned(),
                         value: have,
                         preset: preset.to_owned(),
                         expected: want.to_owned(),
-                    });
+                    })));
                 }
             }
             let commit: String = t.text(row, "build_commit")?.chars().take(12).collect();

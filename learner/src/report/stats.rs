@@ -67,8 +67,11 @@ fn beta_cf(a: f64, b: f64, x: f64) -> f64 {
 
 /// The regularised incomplete beta function I_x(a, b).
 pub fn incomplete_beta(a: f64, b: f64, x: f64) -> f64 {
-    if !(x > 0.0) {
-        return if x == 0.0 { 0.0 } else { f64::NAN };
+    if x.is_nan() || x < 0.0 {
+        return f64::NAN;
+    }
+    if x == 0.0 {
+        return 0.0;
     }
     if x >= 1.0 {
         return if x == 1.0 { 1.0 } else { f64::NAN };

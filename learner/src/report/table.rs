@@ -30,30 +30,35 @@ pub enum ReportError {
     },
     /// A run of a figure did not run as its preset says (a faithful verdict from a row
     /// that did not run the authors' experiment).
-    #[error(
-        "{path} line {line}: `{column}` = {value:?}, but preset `{preset}` runs `{column}` = {expected:?}; \
-         its verdicts would not be the preset's"
-    )]
-    NotAsPreset {
-        /// The runs CSV.
-        path: PathBuf,
-        /// 1-based line.
-        line: usize,
-        /// The column.
-        column: String,
-        /// What the row has.
-        value: String,
-        /// The preset.
-        preset: String,
-        /// What the preset runs.
-        expected: String,
-    },
+    #[error("{0}")]
+    NotAsPreset(Box<NotAsPreset>),
     /// The committed page differs from what the CSVs give (`--check`).
     #[error("{path} is not what `learner report` makes from the committed CSVs; rerun `make results`")]
     Stale {
         /// The page.
         path: PathBuf,
     },
+}
+
+/// A runs-CSV row whose experiment is not its preset's.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "{path} line {line}: `{column}` = {value:?}, but preset `{preset}` runs `{column}` = {expected:?}; \
+     its verdicts would not be the preset's"
+)]
+pub struct NotAsPreset {
+    /// The runs CSV.
+    pub path: PathBuf,
+    /// 1-based line.
+    pub line: usize,
+    /// The column.
+    pub column: String,
+    /// What the row has.
+    pub value: String,
+    /// The preset.
+    pub preset: String,
+    /// What the preset runs.
+    pub expected: String,
 }
 
 /// A CSV file with a header line.

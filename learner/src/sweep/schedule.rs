@@ -83,7 +83,13 @@ pub fn build_of(o: &SweepOptions) -> Result<Build, SweepError> {
 /// The cost model's wall time of `jf`'s jobs on `nodes` × `cores` at `cpus` cores per task
 /// (at most `cap` tasks at a time): a line for the log.
 pub fn projection(est: &[f64], nodes: usize, cores: usize, cpus: usize, cap: Option<usize>) -> String {
-    let per_node = (cores / cpus.max(1)).max(usize::from(cores > 0 && cpus > cores));
+    let per_node = cores / cpus.max(1);
+    if nodes * per_node == 0 {
+        return format!(
+            "{} runs at {cpus} cores per run on {nodes} node(s) × {cores} cores: cannot start (no node has {cpus} cores)",
+            est.len()
+        );
+    }
     let slots = (nodes * per_node).min(cap.unwrap_or(usize::MAX)).max(1);
     // `+ 0.0`: an empty sum is -0.0, which would print as "-0 core-hours".
     let total: f64 = est.iter().sum::<f64>() + 0.0;
@@ -277,6 +283,9 @@ mod tests {
         assert!(p.contains("(1 at a time)") && p.ends_with(" 2.0 core-hours"), "{p}");
         // 864 s at 2 cores is 0.48 core-hours, not "0"; 100 h stays whole.
         assert!(projection(&[864.0], 1, 2, 2, None).ends_with(" 0.5 core-hours"));
+        // 3 cores a run on a 2-core node: never "1 at a time".
+        let p = projection(&[60.0; 4], 1, 2, 3, None);
+        assert!(p.contains("cannot start") && !p.contains("at a time"), "{p}");
         assert!(projection(&[180_000.0], 1, 2, 2, None).ends_with(" 100 core-hours"));
     }
 }

@@ -170,7 +170,7 @@ pub struct MoreSeeds {
 
 impl MoreSeeds {
     fn matches(&self, c: &Cell) -> bool {
-        let has = |v: &Option<Vec<f64>>, x: f64| v.as_ref().is_none_or(|v| v.iter().any(|&y| y == x));
+        let has = |v: &Option<Vec<f64>>, x: f64| v.as_ref().is_none_or(|v| v.contains(&x));
         let t = match c.batch_axis {
             BatchAxis::BatchTime(t) => Some(t),
             _ => None,

@@ -16,14 +16,23 @@ use super::{fmt_duration, schedule};
 pub fn report(dir: &Path) -> Result<String, SweepError> {
     let jf = JobFile::load(dir)?;
     let subs = slurm::submitted(&jf.sweep_dir);
-    let (q, queue_note) = if subs.is_empty() {
+    let (tasks, mut queue_note) = if subs.is_empty() {
         (Default::default(), String::new())
     } else {
-        match slurm::queue(&jf) {
+        match slurm::queue_with_reasons(&jf) {
             Ok(q) => (q, String::new()),
             Err(e) => (Default::default(), format!("squeue: {e}\n")),
         }
     };
+    let stuck: Vec<String> = tasks
+        .values()
+        .filter(|t| t.state == "PENDING" && slurm::stuck_reason(&t.reason))
+        .map(|t| format!("{} ({})", t.id, t.reason))
+        .collect();
+    if !stuck.is_empty() {
+        let _ = writeln!(queue_note, "cannot start (waiting does not resolve it): {}", stuck.join(", "));
+    }
+    let q: std::collections::BTreeMap<usize, String> = tasks.into_iter().map(|(i, t)| (i, t.state)).collect();
     let (c, states) = slurm::count(&jf, &q);
     let mut out = String::new();
     let _ = writeln!(out, "sweep {} ({} runs, build {})", jf.sweep_dir.display(), jf.jobs.len(), jf.build.short());
@@ -49,7 +58,7 @@ pub fn report(dir: &Path) -> Result<String, SweepError> {
         out,
         "left: {} of estimated run time; ETA {} at {parallel} at a time ({speed})",
         fmt_duration(c.left_s),
-        fmt_duration(c.eta_s(parallel))
+        if stuck.is_empty() { fmt_duration(c.eta_s(parallel)) } else { "cannot start".to_owned() }
     );
     if !subs.is_empty() {
         let ids: Vec<&str> = subs.iter().map(|s| s.job_id.as_str()).collect();

@@ -54,6 +54,10 @@ pub struct SlurmOptions {
     pub wait: bool,
     /// Seconds between looks at the queue.
     pub poll_s: f64,
+    /// Seconds a task may pend for a reason waiting cannot resolve ([`stuck_reason`]).
+    pub stuck_grace_s: f64,
+    /// Cancel such tasks when giving up on them (otherwise leave them queued).
+    pub cancel_stuck: bool,
 }
 
 impl SlurmOptions {
@@ -223,6 +227,140 @@ fn max_array_size() -> usize {
         .unwrap_or(1001)
 }
 
+/// What a partition offers, from `scontrol show partition` and `sinfo`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PartitionLimits {
+    /// Its name.
+    pub name: String,
+    /// The node with the most cores: name, cores, memory in MiB.
+    pub largest: (String, usize, u64),
+    /// The most memory of any node, MiB.
+    pub max_node_mem_mb: u64,
+    /// `MaxCPUsPerNode` (None: unlimited).
+    pub max_cpus_per_node: Option<usize>,
+    /// `MaxMemPerNode` in MiB (None: unlimited).
+    pub max_mem_per_node_mb: Option<u64>,
+    /// `MaxTime` in minutes (None: unlimited).
+    pub max_time_min: Option<u64>,
+}
+
+/// Slurm's time format (`M`, `M:S`, `H:M:S`, `D-H`, `D-H:M`, `D-H:M:S`) in whole minutes
+/// (rounded up); `None` for `UNLIMITED`/`INFINITE` or what does not parse.
+pub fn slurm_minutes(t: &str) -> Option<u64> {
+    let (days, rest) = match t.split_once('-') {
+        Some((d, r)) => (d.parse::<u64>().ok()?, r),
+        None => (0, t),
+    };
+    let f: Vec<u64> = rest.split(':').map(|x| x.parse().ok()).collect::<Option<_>>()?;
+    let secs = match (t.contains('-'), f.as_slice()) {
+        (false, [m]) => m * 60,
+        (false, [m, s]) => m * 60 + s,
+        (_, [h, m, s]) => h * 3600 + m * 60 + s,
+        (true, [h]) => h * 3600,
+        (true, [h, m]) => h * 3600 + m * 60,
+        _ => return None,
+    };
+    Some((days * 86_400 + secs).div_ceil(60))
+}
+
+/// The limits of `partition` (or of the cluster's default partition).
+pub fn partition_limits(partition: Option<&str>) -> Result<PartitionLimits, SweepError> {
+    let mut args = vec!["show".to_owned(), "partition".to_owned(), "-o".to_owned()];
+    args.extend(partition.map(str::to_owned));
+    let text = slurm_cmd("scontrol", &args)?;
+    let fields = |l: &str| -> BTreeMap<String, String> {
+        l.split_whitespace().filter_map(|kv| kv.split_once('=')).map(|(k, v)| (k.to_owned(), v.to_owned())).collect()
+    };
+    let lines: Vec<BTreeMap<String, String>> = text.lines().filter(|l| !l.trim().is_empty()).map(fields).collect();
+    let line = match partition {
+        Some(p) => lines.iter().find(|f| f.get("PartitionName").is_some_and(|n| n == p)),
+        None => lines.iter().find(|f| f.get("Default").is_some_and(|d| d == "YES")).or(lines.first()),
+    }
+    .ok_or_else(|| SweepError::Slurm(format!("scontrol shows no partition {}", partition.unwrap_or("(default)"))))?;
+    let name = line.get("PartitionName").cloned().unwrap_or_default();
+    let num = |k: &str| line.get(k).and_then(|v| v.trim_end_matches('M').parse::<u64>().ok());
+    let nodes =
+        slurm_cmd("sinfo", &["-h".into(), "-N".into(), format!("--partition={name}"), "-o".into(), "%N %c %m".into()])?;
+    let mut largest = (String::new(), 0usize, 0u64);
+    let mut max_mem = 0;
+    for l in nodes.lines() {
+        let f: Vec<&str> = l.split_whitespace().collect();
+        let (Some(n), Some(c), Some(m)) = (f.first(), f.get(1).and_then(|c| c.parse().ok()), f.get(2)) else {
+            continue;
+        };
+        let m: u64 = m.trim_end_matches('+').parse().unwrap_or(0);
+        max_mem = max_mem.max(m);
+        if c > largest.1 {
+            largest = ((*n).to_owned(), c, m);
+        }
+    }
+    Ok(PartitionLimits {
+        name,
+        largest,
+        max_node_mem_mb: max_mem,
+        max_cpus_per_node: num("MaxCPUsPerNode").map(|v| v as usize),
+        max_mem_per_node_mb: num("MaxMemPerNode"),
+        max_time_min: line.get("MaxTime").and_then(|t| slurm_minutes(t)),
+    })
+}
+
+/// Why no task of `jf` can start on a partition with `limits`, or `None` when one fits:
+/// the request (cores, memory, time), what the partition offers, and the ways out.
+pub fn cannot_start(jf: &JobFile, o: &SlurmOptions, limits: &PartitionLimits) -> Option<String> {
+    let all: Vec<usize> = (0..jf.jobs.len()).collect();
+    let (cpus, mem, time) = (o.cpus(jf), o.mem_mb(jf), o.time_min(jf, &all));
+    let actors = jf.jobs.iter().map(|j| j.actors).max().unwrap_or(1);
+    let p = &limits.name;
+    let (node, node_cpus, _) = &limits.largest;
+    let cap = limits.max_cpus_per_node.map_or(*node_cpus, |m| m.min(*node_cpus));
+    if cpus > cap {
+        let why = if cap < *node_cpus {
+            format!("partition `{p}` allows {cap} per node (MaxCPUsPerNode)")
+        } else {
+            format!("the largest node of partition `{p}`, {node}, has {node_cpus}")
+        };
+        return Some(format!(
+            "each task asks for {cpus} cores (the learner + {actors} actor(s)), but {why}. Ways out: fewer \
+             actors (a preset's `actors = {}`), `--cpus-per-task {cap}` (the learner and its actors then share \
+             cores), or a partition with larger nodes (`--partition`)",
+            cap.saturating_sub(1).max(1)
+        ));
+    }
+    let mem_cap = limits.max_mem_per_node_mb.map_or(limits.max_node_mem_mb, |m| m.min(limits.max_node_mem_mb));
+    if mem_cap > 0 && mem > mem_cap {
+        return Some(format!(
+            "each task asks for {mem} MiB, but partition `{p}` offers at most {mem_cap} MiB per node. Ways out: \
+             `--mem-mb {mem_cap}` or less, fewer actors, or another partition (`--partition`)"
+        ));
+    }
+    if let Some(t) = limits.max_time_min.filter(|&t| time > t) {
+        return Some(format!(
+            "each task asks for {time} min (the cost model's longest run × the time factor + 5 min), but \
+             partition `{p}` allows {t} min (MaxTime). Ways out: a smaller `--time-factor`, shorter runs, or \
+             another partition (`--partition`)"
+        ));
+    }
+    None
+}
+
+/// Whether a pending reason from `squeue` is one waiting cannot resolve.
+pub fn stuck_reason(reason: &str) -> bool {
+    matches!(
+        reason,
+        "PartitionConfig"
+            | "PartitionNodeLimit"
+            | "PartitionTimeLimit"
+            | "ReqNodeNotAvail"
+            | "BadConstraints"
+            | "InvalidAccount"
+            | "InvalidQOS"
+            | "PartitionDown"
+            | "PartitionInactive"
+    ) || reason.starts_with("QOSMax")
+        || reason.starts_with("AssocMax")
+        || reason.starts_with("ReqNodeNotAvail")
+}
+
 /// Submits jobs `indices` (sorted) as arrays; writes `sweep.sbatch` (the first array's
 /// script; a copy per array under `slurm/`) and appends to `slurm/jobs.csv`.
 pub fn submit(jf: &JobFile, o: &SlurmOptions, indices: &[usize]) -> Result<Vec<Submitted>, SweepError> {
@@ -281,6 +419,22 @@ pub fn submit(jf: &JobFile, o: &SlurmOptions, indices: &[usize]) -> Result<Vec<S
 /// Live array tasks of this sweep folder's arrays: job index → Slurm state (`PENDING`,
 /// `RUNNING`, `COMPLETING`, …), from `squeue`.
 pub fn queue(jf: &JobFile) -> Result<BTreeMap<usize, String>, SweepError> {
+    Ok(queue_with_reasons(jf)?.into_iter().map(|(i, t)| (i, t.state)).collect())
+}
+
+/// One live array task.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Task {
+    /// Slurm state.
+    pub state: String,
+    /// Why it waits (`%r`: `Resources`, `Priority`, `PartitionConfig`, …).
+    pub reason: String,
+    /// `<array job>_<task>` (what `scancel` takes).
+    pub id: String,
+}
+
+/// [`queue`] with each task's pending reason and id.
+pub fn queue_with_reasons(jf: &JobFile) -> Result<BTreeMap<usize, Task>, SweepError> {
     let subs = submitted(&jf.sweep_dir);
     if subs.is_empty() {
         return Ok(BTreeMap::new());
@@ -288,14 +442,15 @@ pub fn queue(jf: &JobFile) -> Result<BTreeMap<usize, String>, SweepError> {
     let base: BTreeMap<&str, usize> = subs.iter().map(|s| (s.job_id.as_str(), s.base)).collect();
     let text = slurm_cmd(
         "squeue",
-        &["-h".into(), "-r".into(), format!("--name={}", job_name(jf)), "-o".into(), "%F|%K|%T".into()],
+        &["-h".into(), "-r".into(), format!("--name={}", job_name(jf)), "-o".into(), "%F|%K|%T|%r".into()],
     )?;
     let mut out = BTreeMap::new();
     for l in text.lines() {
         let f: Vec<&str> = l.trim().split('|').collect();
         let (Some(job), Some(task), Some(state)) = (f.first(), f.get(1), f.get(2)) else { continue };
         let (Some(b), Ok(t)) = (base.get(job), task.parse::<usize>()) else { continue };
-        out.insert(b + t, state.to_string());
+        let reason = f.get(3).map_or(String::new(), |r| r.trim().to_owned());
+        out.insert(b + t, Task { state: state.to_string(), reason, id: format!("{job}_{task}") });
     }
     Ok(out)
 }
@@ -384,13 +539,24 @@ pub struct SlurmReport {
 /// Submits what is missing or failed and, with `wait`, watches until every run finished
 /// or used its attempts, resubmitting the tasks that left the queue unfinished.
 pub fn run(jf: &JobFile, o: &SlurmOptions) -> Result<SlurmReport, SweepError> {
+    // Refuse before submitting what no node of the partition can ever run.
+    match partition_limits(o.spec.partition.as_deref()) {
+        Ok(limits) => {
+            if let Some(why) = cannot_start(jf, o, &limits) {
+                return Err(SweepError::Slurm(format!("Slurm cannot start this sweep, nothing was submitted: {why}")));
+            }
+        }
+        Err(e) => eprintln!("warning: cannot read the partition's limits ({e}); submitting without checking them"),
+    }
     let mut rep = SlurmReport::default();
     let mut tries = vec![0u32; jf.jobs.len()];
     let mut last = String::new();
     let start = Instant::now();
     let mut failures = 0;
+    // Tasks pending for a reason waiting cannot resolve: job index → (reason, first seen).
+    let mut stuck: BTreeMap<usize, (String, Instant)> = BTreeMap::new();
     loop {
-        let q = match queue(jf) {
+        let q = match queue_with_reasons(jf) {
             Ok(q) => {
                 failures = 0;
                 q
@@ -404,22 +570,56 @@ pub fn run(jf: &JobFile, o: &SlurmOptions) -> Result<SlurmReport, SweepError> {
             }
             Err(e) => return Err(e),
         };
+        stuck.retain(|i, (r, _)| q.get(i).is_some_and(|t| t.state == "PENDING" && &t.reason == r));
+        for (&i, t) in &q {
+            if t.state == "PENDING" && stuck_reason(&t.reason) && !stuck.contains_key(&i) {
+                eprintln!(
+                    "task {} ({}) is pending: {} — Slurm will not start it as asked (giving up after {:.0} s)",
+                    t.id, jf.jobs[i].run_id, t.reason, o.stuck_grace_s
+                );
+                stuck.insert(i, (t.reason.clone(), Instant::now()));
+            }
+        }
+        if let Some((_, (reason, _))) =
+            stuck.iter().find(|(_, (_, since))| since.elapsed().as_secs_f64() >= o.stuck_grace_s)
+        {
+            let reason = reason.clone();
+            let ids: Vec<String> = stuck.keys().filter_map(|i| q.get(i).map(|t| t.id.clone())).collect();
+            let what = if o.cancel_stuck {
+                slurm_cmd("scancel", &ids)?;
+                format!("cancelled {} stuck task(s) ({})", ids.len(), ids.join(" "))
+            } else {
+                format!("left {} stuck task(s) in the queue ({}; `scancel` them)", ids.len(), ids.join(" "))
+            };
+            return Err(SweepError::Slurm(format!(
+                "the sweep cannot start: task(s) pending for {reason}, which waiting does not resolve; {what}. \
+                 Check the request against the partition (`scontrol show partition`) and the extra sbatch options"
+            )));
+        }
+        let q: BTreeMap<usize, String> = q.into_iter().map(|(i, t)| (i, t.state)).collect();
         let (c, states) = count(jf, &q);
         let free = |i: usize| !q.contains_key(&i) && matches!(states[i], RunState::Unfinished | RunState::Missing);
         let retry: Vec<usize> = (0..jf.jobs.len()).filter(|&i| free(i) && tries[i] < o.max_attempts).collect();
         let given_up: Vec<usize> = (0..jf.jobs.len()).filter(|&i| free(i) && tries[i] >= o.max_attempts).collect();
         let live = !q.is_empty() || c.running > 0;
         let line = format!(
-            "{}/{} done, {} running, {} pending, {} to submit, {} given up",
+            "{}/{} done, {} running, {} pending{}, {} to submit, {} given up",
             c.done + c.done_other_build,
             jf.jobs.len(),
             c.running,
             c.pending,
+            if stuck.is_empty() { String::new() } else { format!(" ({} cannot start)", stuck.len()) },
             retry.len(),
             given_up.len()
         );
         if line != last {
-            let eta = if live { format!(", ETA {}", fmt_duration(c.eta_s(c.running.max(1)))) } else { String::new() };
+            let eta = if !stuck.is_empty() {
+                ", ETA cannot start".to_owned()
+            } else if live {
+                format!(", ETA {}", fmt_duration(c.eta_s(c.running.max(1))))
+            } else {
+                String::new()
+            };
             eprintln!("[{}] {line}{eta}", fmt_duration(start.elapsed().as_secs_f64()));
             last = line;
         }
@@ -501,6 +701,17 @@ pub fn sacct_states(jf: &JobFile) -> Result<BTreeMap<String, usize>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn slurm_time_formats_in_minutes() {
+        assert_eq!(slurm_minutes("30"), Some(30));
+        assert_eq!(slurm_minutes("30:01"), Some(31));
+        assert_eq!(slurm_minutes("2:00:00"), Some(120));
+        assert_eq!(slurm_minutes("1-00:00:00"), Some(1440));
+        assert_eq!(slurm_minutes("1-2"), Some(1560));
+        assert_eq!(slurm_minutes("UNLIMITED"), None);
+        assert!(stuck_reason("PartitionConfig") && stuck_reason("QOSMaxCpuPerJobLimit") && !stuck_reason("Resources"));
+    }
 
     #[test]
     fn sweep_array_ranges_compress_runs_of_indices() {
