@@ -372,8 +372,9 @@ pub fn claim4(fig7: Option<&Figure>, fig3: Option<&Figure>) -> Result<Verdict, R
     Ok(Verdict { word, measure: MEASURE, numbers, seeds: a.min_seeds().min(b.min_seeds()) })
 }
 
-/// Claim 5 (Fig. 4, double pendulum): δt-aware is more robust across δt than the default:
-/// its worst δt is better than the default's worst by ≥ 2 SE, and its spread is smaller.
+/// Claim 5 (Fig. 4, double pendulum): δt-aware improves on the default and is more robust
+/// across δt. More robust: its worst δt is decided better than the default's worst and its
+/// spread is smaller; improves: decided higher at a majority of δt (Holm) and lower at none.
 /// Uses the paper's area under the curve over physics steps when the CSV has it.
 pub fn claim5(fig4: Option<&Figure>) -> Result<Verdict, ReportError> {
     let Some(f) = fig4 else { return Ok(Verdict::not_run("overall average return (area under the curve)")) };
@@ -408,8 +409,29 @@ pub fn claim5(fig4: Option<&Figure>) -> Result<Verdict, ReportError> {
         spread.push(top - value(w).mean);
     }
     let d = worst[1].minus(worst[0]);
+    // "Improves": per δt, δt-aware − default, Holm over the δt values.
+    let mut per_dt = Vec::new();
+    for dt in f.dts() {
+        let (Some(a), Some(b)) = (f.cell(Some("dt-aware"), dt, None), f.cell(Some("default"), dt, None)) else {
+            continue;
+        };
+        per_dt.push((dt, value(a).minus(value(b))));
+    }
+    let adj = holm(&per_dt.iter().map(|(_, e)| e.p()).collect::<Vec<_>>());
+    let higher = per_dt.iter().zip(&adj).filter(|&(&(_, e), &p)| e.mean > 0.0 && p < ALPHA).count();
+    let lower = per_dt.iter().zip(&adj).filter(|&(&(_, e), &p)| e.mean < 0.0 && p < ALPHA).count();
+    for (i, (dt, e)) in per_dt.iter().enumerate() {
+        numbers.insert(i, Quantity::est(format!("δt {dt}: δt-aware − default"), *e));
+    }
     numbers.insert(0, Quantity::est("worst δt: δt-aware − default", d));
-    let word = both(d.above(), spread[1] < spread[0]);
+    numbers.insert(1, Quantity::count("δt where δt-aware is higher (Holm, α 0.05)", higher));
+    numbers.insert(2, Quantity::count("δt where δt-aware is lower (Holm, α 0.05)", lower));
+    // The paper: δt-aware "improves the learning performance and makes it more robust".
+    // More robust: its worst δt decided above the default's worst, and a smaller spread.
+    // Improves: decided higher at a majority of δt and lower at none.
+    let robust = d.above() && spread[1] < spread[0];
+    let improves = higher * 2 > per_dt.len() && lower == 0;
+    let word = both(robust, improves);
     Ok(Verdict { word, measure, numbers, seeds: f.min_seeds() })
 }
 
@@ -557,7 +579,19 @@ mod tests {
         ];
         let per_episode =
             claim5(Some(&Figure { cells: cells.clone(), curves: None, ran: Ran::Unrecorded })).expect("computes");
-        assert_eq!(per_episode.word, Word::Supported, "worst 80 vs 10: z 4.9; spread 10 < 90");
+        // More robust (worst 80 vs 10: t 4.9, df 8; spread 10 < 90) but higher at only one of
+        // two δt (δt 4: −10 ± 14, undecided): partly.
+        assert_eq!(per_episode.word, Word::Partly);
+        let counts: Vec<f64> = per_episode.numbers[1..3].iter().map(|q| q.value.mean).collect();
+        assert_eq!(counts, [1.0, 0.0], "higher at δt 64, lower at none");
+        let better = vec![
+            cell(4.0, "default", 0.0, (100.0, 2.0), (0.0, 1.0)),
+            cell(64.0, "default", 0.0, (10.0, 2.0), (0.0, 1.0)),
+            cell(4.0, "dt-aware", 0.0, (110.0, 2.0), (0.0, 1.0)),
+            cell(64.0, "dt-aware", 0.0, (80.0, 2.0), (0.0, 1.0)),
+        ];
+        let v = claim5(Some(&Figure { cells: better, curves: None, ran: Ran::Unrecorded })).expect("computes");
+        assert_eq!(v.word, Word::Supported, "higher at both δt (Holm p 0.016 and < 0.001) and more robust");
         for c in &mut cells {
             c.overall_auc = Some(Est::of_cell(50.0, 10.0, 5));
         }

@@ -64,7 +64,7 @@ const CLAIMS: [Claim; 6] = [
     },
     Claim {
         id: "5",
-        paper: "double pendulum: δt-aware hyper-parameters are more robust across δt than the default",
+        paper: "double pendulum: δt-aware hyper-parameters improve the learning performance and make it more robust across δt",
         figs: &["fig4"],
         why: "the pendulum's episodes have variable length, so the paper's area under the curve over physics \
               steps and the per-episode mean weigh the learning curve differently; the fresh episode per batch \
