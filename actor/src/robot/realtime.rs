@@ -125,8 +125,10 @@ mod tests {
 
     #[test]
     fn pacer_keeps_the_grid_and_counts_overruns() {
-        let mut p = Pacer::new(Duration::from_millis(5), Duration::from_millis(1));
+        // The clock starts before the pacer: its first deadline is a period after `new`, and
+        // on a loaded machine the thread can be descheduled between the two calls.
         let start = Instant::now();
+        let mut p = Pacer::new(Duration::from_millis(5), Duration::from_millis(1));
         for _ in 0..10 {
             // A loaded machine may wake a wait late (counted); it is never early.
             p.wait();
