@@ -563,6 +563,7 @@ fn main() -> ExitCode {
                 "inference" => bench_inference(if quick { 3 } else { 7 }),
                 "transport" => bench_transport(&self_exe, reps),
                 "learner" => stage_binary(&bin_dir.join("learner_bench"), if quick { &["--quick"] } else { &[] }),
+                "kernel" => stage_binary(&bin_dir.join("kernel_bench"), if quick { &["--quick"] } else { &[] }),
                 "broadcast" => bench_broadcast(&self_exe, reps),
                 _ => bench_e2e(&bin_dir, &root, quick),
             };
@@ -583,6 +584,8 @@ fn main() -> ExitCode {
     let transport = bench_transport(&self_exe, reps);
     eprintln!("bench: learner");
     let learner = stage_binary(&bin_dir.join("learner_bench"), if quick { &["--quick"] } else { &[] });
+    eprintln!("bench: canonical kernel against gemm");
+    let kernel = stage_binary(&bin_dir.join("kernel_bench"), if quick { &["--quick"] } else { &[] });
     eprintln!("bench: weight broadcast");
     let broadcast = bench_broadcast(&self_exe, reps);
     eprintln!("bench: end to end");
@@ -605,6 +608,7 @@ fn main() -> ExitCode {
         "inference": inference,
         "transport": transport,
         "learner": learner,
+        "kernel": kernel,
         "broadcast": broadcast,
         "end_to_end": e2e,
         "full_run": full_run,
