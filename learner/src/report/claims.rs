@@ -15,6 +15,8 @@ pub struct Figure {
     pub curves: Option<Table>,
     /// What ran, from `runs.csv`.
     pub ran: Ran,
+    /// Per finished run `(cell, seed, overall average return)`, from `runs.csv`.
+    pub runs: Vec<(String, u64, f64)>,
 }
 
 /// What the rows of a figure's `runs.csv` say ran.
@@ -92,7 +94,19 @@ impl Figure {
         let curves = Table::read(&dir.join(format!("{fig}-{preset}-curves.csv")))?;
         let runs = Table::read(&dir.join(format!("{fig}-{preset}-runs.csv")))?;
         let ran = Ran::check(runs.as_ref(), preset)?;
-        Ok(Some(Figure { cells: cells(&summary)?, curves, ran }))
+        let mut per_run = Vec::new();
+        if let Some(t) = &runs {
+            for row in 0..t.len() {
+                if t.num(row, "finished")? == 1.0 {
+                    per_run.push((
+                        t.text(row, "cell")?,
+                        t.num(row, "seed")? as u64,
+                        t.num(row, "overall_average_return")?,
+                    ));
+                }
+            }
+        }
+        Ok(Some(Figure { cells: cells(&summary)?, curves, ran, runs: per_run }))
     }
 
     fn cell(&self, scheme: Option<&str>, dt: f64, t: Option<f64>) -> Option<&CellRow> {
@@ -438,7 +452,7 @@ pub fn claim5(fig4: Option<&Figure>) -> Result<Verdict, ReportError> {
 /// Fig. 2's caption: tuning b per δt beats the default b at most δt (the best of several
 /// cells is biased upward: that is the point of tuning, and the page says so).
 pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, ReportError> {
-    const MEASURE: &str = "overall average return, best b per δt − b = 2000";
+    const MEASURE: &str = "overall average return, best b per δt − b = 2000, b chosen leaving the tested seed out";
     let Some(f) = fig2 else { return Ok(Verdict::not_run(MEASURE)) };
     let mut numbers = Vec::new();
     let mut diffs = Vec::new();
@@ -450,18 +464,26 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
         ) else {
             continue;
         };
-        let d = best.overall.minus(def.overall);
-        numbers.push(Quantity::est(format!("δt {dt} (best b {}): tuned − default", best.batch_size), d));
+        let edge =
+            at.iter().all(|c| c.batch_size <= best.batch_size) || at.iter().all(|c| c.batch_size >= best.batch_size);
+        let edge = if edge { ", at the grid's edge" } else { "" };
+        numbers.push(Quantity::est(
+            format!("δt {dt} (best b {}{edge}): tuned − default, in-sample (biased upward)", best.batch_size),
+            best.overall.minus(def.overall),
+        ));
+        let Some(d) = leave_one_seed_out(f, &at, def) else { continue };
+        numbers.push(Quantity::est(format!("δt {dt}: tuned − default, b chosen without the tested seed"), d));
         diffs.push(d);
     }
-    // Holm over the δt values; a δt whose best b is the default gives 0 ± 0 (p NaN: not better).
+    if diffs.is_empty() {
+        return Ok(Verdict::not_run(MEASURE));
+    }
+    // Holm over the δt values.
     let adj = holm(&diffs.iter().map(|d| d.p()).collect::<Vec<_>>());
     let better = diffs.iter().zip(&adj).filter(|&(d, &p)| d.mean > 0.0 && p < ALPHA).count();
     let n = diffs.len();
-    numbers.push(Quantity::count("δt where tuned is higher (Holm, α 0.05)", better));
-    let word = if n == 0 {
-        Word::NotRun
-    } else if better * 2 > n {
+    numbers.push(Quantity::count("δt where tuned is higher (without peeking; Holm, α 0.05)", better));
+    let word = if better * 2 > n {
         Word::Supported
     } else if better > 0 {
         Word::Partly
@@ -469,6 +491,34 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
         Word::Undecided
     };
     Ok(Verdict { word, measure: MEASURE, numbers, seeds: f.min_seeds() })
+}
+
+/// Tuned − default at one δt without peeking: for each seed, b is the best of `cells` on
+/// the *other* seeds' mean, and the seed's run at that b minus its run at the default b is
+/// one paired difference; their mean and standard error over seeds (df n − 1). `None`
+/// without per-run rows for every cell, or with fewer than 3 common seeds.
+fn leave_one_seed_out(f: &Figure, cells: &[&CellRow], default: &CellRow) -> Option<Est> {
+    let value = |cell: &str, seed: u64| f.runs.iter().find(|r| r.0 == cell && r.1 == seed).map(|r| r.2);
+    let mut seeds: Vec<u64> = f.runs.iter().filter(|r| r.0 == default.key).map(|r| r.1).collect();
+    seeds.retain(|&s| cells.iter().all(|c| value(&c.key, s).is_some()));
+    if seeds.len() < 3 {
+        return None;
+    }
+    let diffs: Vec<f64> = seeds
+        .iter()
+        .map(|&held| {
+            let others = |c: &CellRow| {
+                let v: Vec<f64> = seeds.iter().filter(|&&s| s != held).filter_map(|&s| value(&c.key, s)).collect();
+                v.iter().sum::<f64>() / v.len() as f64
+            };
+            let chosen = cells.iter().max_by(|a, b| others(a).total_cmp(&others(b))).unwrap_or(&default);
+            value(&chosen.key, held).unwrap_or(f64::NAN) - value(&default.key, held).unwrap_or(f64::NAN)
+        })
+        .collect();
+    let n = diffs.len();
+    let mean = diffs.iter().sum::<f64>() / n as f64;
+    let var = diffs.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    Some(Est::of_cell(mean, (var / n as f64).sqrt(), n))
 }
 
 #[cfg(test)]
@@ -537,6 +587,7 @@ mod tests {
             ],
             curves: None,
             ran: Ran::Unrecorded,
+            runs: Vec::new(),
         };
         let v = claim2(Some(&f)).expect("computes");
         let n: Vec<f64> = v.numbers.iter().map(|q| q.value.mean).collect();
@@ -554,11 +605,13 @@ mod tests {
             cells: vec![base(10.0), cell(64.0, "dt-aware", 16.0, (10.0, 0.8), (10.0, 0.8))],
             curves: None,
             ran: Ran::Unrecorded,
+            runs: Vec::new(),
         };
         let fig7 = Figure {
             cells: vec![cell(64.0, "x", 8.0, (7.0, 0.8), (9.0, 0.8)), cell(64.0, "x", 16.0, (8.0, 0.6), (9.0, 0.6))],
             curves: None,
             ran: Ran::Unrecorded,
+            runs: Vec::new(),
         };
         let v = claim4(Some(&fig7), Some(&fig3)).expect("computes");
         // Diffs −3 ± 1 and −2 ± 1: pooled −2.5 ± √2/2 = −2.5 ± 0.707, z −3.54.
@@ -578,7 +631,8 @@ mod tests {
             cell(64.0, "dt-aware", 0.0, (80.0, 10.0), (0.0, 1.0)),
         ];
         let per_episode =
-            claim5(Some(&Figure { cells: cells.clone(), curves: None, ran: Ran::Unrecorded })).expect("computes");
+            claim5(Some(&Figure { cells: cells.clone(), curves: None, ran: Ran::Unrecorded, runs: Vec::new() }))
+                .expect("computes");
         // More robust (worst 80 vs 10: t 4.9, df 8; spread 10 < 90) but higher at only one of
         // two δt (δt 4: −10 ± 14, undecided): partly.
         assert_eq!(per_episode.word, Word::Partly);
@@ -590,14 +644,44 @@ mod tests {
             cell(4.0, "dt-aware", 0.0, (110.0, 2.0), (0.0, 1.0)),
             cell(64.0, "dt-aware", 0.0, (80.0, 2.0), (0.0, 1.0)),
         ];
-        let v = claim5(Some(&Figure { cells: better, curves: None, ran: Ran::Unrecorded })).expect("computes");
+        let v = claim5(Some(&Figure { cells: better, curves: None, ran: Ran::Unrecorded, runs: Vec::new() }))
+            .expect("computes");
         assert_eq!(v.word, Word::Supported, "higher at both δt (Holm p 0.016 and < 0.001) and more robust");
         for c in &mut cells {
             c.overall_auc = Some(Est::of_cell(50.0, 10.0, 5));
         }
-        let auc = claim5(Some(&Figure { cells, curves: None, ran: Ran::Unrecorded })).expect("computes");
+        let auc =
+            claim5(Some(&Figure { cells, curves: None, ran: Ran::Unrecorded, runs: Vec::new() })).expect("computes");
         assert!(auc.measure.contains("area under the curve"));
         assert_eq!(auc.word, Word::Undecided, "equal areas: no difference decided");
+    }
+
+    #[test]
+    fn fig2_chooses_b_without_the_seed_it_tests() {
+        // Two b at δt 2, three seeds. b 500 is best on average only because of seed 3's
+        // outlier (40). Seeds 1 and 2, tested on the b the other seeds choose (b 500, lifted
+        // by seed 3), lose 1 each; seed 3, tested on the b seeds 1–2 choose (b 2000), gets 0.
+        let mk = |b: usize, mean: f64| CellRow {
+            batch_size: b,
+            key: format!("b{b}"),
+            ..cell(2.0, "default", 0.0, (mean, 1.0), (0.0, 1.0))
+        };
+        let runs = vec![
+            ("b2000".to_owned(), 1, 10.0),
+            ("b2000".to_owned(), 2, 12.0),
+            ("b2000".to_owned(), 3, 11.0),
+            ("b500".to_owned(), 1, 9.0),
+            ("b500".to_owned(), 2, 11.0),
+            ("b500".to_owned(), 3, 40.0),
+        ];
+        let f = Figure { cells: vec![mk(2000, 11.0), mk(500, 20.0)], curves: None, ran: Ran::Unrecorded, runs };
+        let v = claim_fig2(Some(&f), 2000).expect("computes");
+        let loso = v.numbers.iter().find(|q| q.name.contains("without the tested seed")).expect("loso number");
+        // Seed 1 out: b500 (11 + 40)/2 = 25.5 vs b2000 11.5 → b500: 9 − 10 = −1; seed 2 likewise
+        // −1; seed 3 out: b500 10 vs b2000 11 → b2000: 0. Mean −2/3.
+        assert!((loso.value.mean + 2.0 / 3.0).abs() < 1e-12, "{loso:?}");
+        assert_eq!(v.word, Word::Undecided, "in-sample +9 would have looked like a gain");
+        assert!(v.numbers[0].name.contains("at the grid's edge"), "{:?}", v.numbers[0].name);
     }
 
     #[test]
