@@ -2,7 +2,8 @@
 
 Reads a CSV of contrasts written by the Rust side: per row the contrast's inputs (the cell
 means, standard errors, seed counts and coefficients, `;`-separated) and what the Rust code
-got (t, df, p, 95 % interval, Holm-adjusted p within its family). Prints one line per
+got (t, df, p, 95 % interval, Holm-adjusted p within its family); and, optionally, a CSV of
+two samples per row with the Rust Mann-Whitney p. Prints one line per
 disagreement and `ok <rows>` when there is none.
 """
 import csv
@@ -31,7 +32,7 @@ def holm(ps):
     return out
 
 
-def main(path):
+def main(path, ranks=None):
     rows = list(csv.DictReader(open(path, newline="")))
     bad = []
     families = {}
@@ -64,6 +65,13 @@ def main(path):
         for (r, _), a in zip(members, adj):
             if not close(float(r["holm_p"]), a):
                 bad.append(f"{r['name']}: holm rust {r['holm_p']} python {a!r}")
+    for r in list(csv.DictReader(open(ranks, newline=""))) if ranks else []:
+        a = [float(x) for x in r["a"].split(";")]
+        b = [float(x) for x in r["b"].split(";")]
+        p = float(stats.mannwhitneyu(a, b, alternative="two-sided", method="asymptotic").pvalue)
+        if not close(float(r["p"]), p, rel=1e-6):
+            bad.append(f"{r['name']}: Mann-Whitney p rust {r['p']} scipy {p!r}")
+        rows.append(r)
     for line in bad:
         print(line)
     print(f"ok {len(rows)}" if not bad else f"{len(bad)} disagreements in {len(rows)} rows")
@@ -72,4 +80,4 @@ def main(path):
 
 if __name__ == "__main__":
     np.seterr(all="ignore")
-    sys.exit(main(sys.argv[1]))
+    sys.exit(main(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None))

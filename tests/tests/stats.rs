@@ -1,6 +1,7 @@
 //! The statistics of `learner report` (Welch's t with Welch–Satterthwaite df, its 95 %
-//! interval, Holm's correction) against `scipy.stats` on the committed summary CSVs: every
-//! pair of cells of a figure (one Holm family per figure) and pooled contrasts of two pairs.
+//! interval, Holm's correction, Mann–Whitney's rank test) against `scipy.stats` on the
+//! committed CSVs: every pair of cells of a figure (one Holm family per figure), pooled
+//! contrasts of two pairs, and the rank test between neighbouring cells' per-run values.
 //! scipy is installed into a virtual environment under `target/` on first use (CI
 //! included); the test never skips.
 
@@ -10,7 +11,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use dtppo_tests::{repo_root, run_bounded};
-use learner::report::stats::holm;
+use learner::report::stats::{holm, mann_whitney_p};
 use learner::report::table::{CellRow, Est, Table, cells};
 
 const LIMIT: Duration = Duration::from_secs(900);
@@ -97,14 +98,43 @@ fn welch_intervals_and_holm_match_scipy_on_the_committed_figures() {
         }
     }
     assert!(files >= 10, "only {files} summary CSVs in docs/figures");
+    // The rank test on the per-run values of every runs CSV: each cell against the next.
+    let mut ranks = String::from("name,a,b,p\n");
+    for entry in std::fs::read_dir(&figures).expect("docs/figures") {
+        let path = entry.expect("entry").path();
+        let Some(stem) = path.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_suffix("-runs.csv")) else {
+            continue;
+        };
+        let t = Table::read(&path).expect("readable").expect("exists");
+        let mut by_cell: Vec<(String, Vec<f64>)> = Vec::new();
+        for r in 0..t.len() {
+            let (cell, v) = (t.text(r, "cell").expect("cell"), t.num(r, "overall_average_return").expect("value"));
+            if t.num(r, "finished").expect("finished") != 1.0 || v.is_nan() {
+                continue;
+            }
+            match by_cell.iter_mut().find(|(c, _)| *c == cell) {
+                Some((_, xs)) => xs.push(v),
+                None => by_cell.push((cell, vec![v])),
+            }
+        }
+        for w in by_cell.windows(2) {
+            let join = |v: &[f64]| v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(";");
+            let p = mann_whitney_p(&w[0].1, &w[1].1);
+            let _ = writeln!(ranks, "{stem}: {} against {},{},{},{p:?}", w[0].0, w[1].0, join(&w[0].1), join(&w[1].1));
+        }
+    }
     let input = std::env::temp_dir().join(format!("dtppo-stats-{}.csv", std::process::id()));
+    let rank_input = std::env::temp_dir().join(format!("dtppo-ranks-{}.csv", std::process::id()));
     std::fs::write(&input, &out).expect("write contrasts");
+    std::fs::write(&rank_input, &ranks).expect("write rank tests");
     let mut c = Command::new(scipy_python());
-    c.arg(repo_root().join("tests").join("stats").join("check.py")).arg(&input);
+    c.arg(repo_root().join("tests").join("stats").join("check.py")).arg(&input).arg(&rank_input);
     let res = run_bounded(c, LIMIT);
     let stdout = String::from_utf8_lossy(&res.stdout);
     let _ = std::fs::remove_file(&input);
+    let _ = std::fs::remove_file(&rank_input);
     assert!(res.status.success(), "scipy disagrees:\n{stdout}\n{}", String::from_utf8_lossy(&res.stderr));
-    let rows = out.lines().count() - 1;
+    let rows = out.lines().count() - 1 + ranks.lines().count() - 1;
+    assert!(ranks.lines().count() > 100, "rank tests: {}", ranks.lines().count());
     assert!(stdout.trim_end().ends_with(&format!("ok {rows}")), "{stdout}");
 }

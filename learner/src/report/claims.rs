@@ -1,7 +1,7 @@
 //! The paper's claims as computations over a preset's figures: each gives a verdict, the
 //! measure it uses and the numbers behind it (written to `claims.csv` and the page).
 
-use super::stats::{ALPHA, holm};
+use super::stats::{ALPHA, holm, mann_whitney_p};
 use super::table::{CellRow, Est, ReportError, Table, cells, curve_at};
 
 /// Where a claim's "learns slower" is read off the learning curves, in physics steps.
@@ -129,6 +129,11 @@ impl Figure {
         v
     }
 
+    /// The finished runs' overall average returns of cell `key` (from `runs.csv`).
+    pub fn values(&self, key: &str) -> Vec<f64> {
+        self.runs.iter().filter(|r| r.0 == key).map(|r| r.2).collect()
+    }
+
     /// Fewest seeds of any cell (a partial sweep has fewer than its preset).
     pub fn min_seeds(&self) -> usize {
         self.cells.iter().map(|c| c.seeds).min().unwrap_or(0)
@@ -186,10 +191,23 @@ impl Quantity {
         Quantity { name: name.into(), value: Est::plain(n as f64, f64::NAN) }
     }
 
+    /// A p-value (the name ends in ` p`), shown to three digits.
+    fn p(name: impl Into<String>, p: f64) -> Quantity {
+        Quantity { name: name.into(), value: Est::plain(p, f64::NAN) }
+    }
+
     /// `+1.2 ± 0.3 (z +4.0)`, a bare count, or a value without a standard error to 0.1.
     pub fn show(&self) -> String {
         let v = self.value;
-        if v.se.is_nan() && v.mean.fract() == 0.0 {
+        if self.name.ends_with(" p") {
+            if v.mean.is_nan() {
+                "—".to_owned()
+            } else if v.mean < 0.001 {
+                "< 0.001".to_owned()
+            } else {
+                format!("{:.3}", v.mean)
+            }
+        } else if v.se.is_nan() && v.mean.fract() == 0.0 {
             format!("{:.0}", v.mean)
         } else if v.se.is_nan() {
             format!("{:.1}", v.mean)
@@ -353,6 +371,18 @@ pub fn claim3(fig6: Option<&Figure>, fig3: Option<&Figure>) -> Result<Verdict, R
         if let Some(d) = pooled_diff(a, b, dt, &ts, false) {
             numbers.push(Quantity::est(format!("δt {dt}, T {ts:?} s: Fig. 6 − Fig. 3"), d));
             primary = primary.or(Some(d));
+        }
+    }
+    // Beside Welch's: a rank test per batch time at the smallest δt (its cells are heavy-tailed).
+    if let Some(&dt) = dts.first() {
+        for &t in &ts {
+            let (Some(ca), Some(cb)) = (a.cell(None, dt, Some(t)), b.cell(None, dt, Some(t))) else { continue };
+            let (xa, xb) = (a.values(&ca.key), b.values(&cb.key));
+            if xa.len() >= 2 && xb.len() >= 2 {
+                let name =
+                    format!("δt {dt}, T {t} s: Fig. 6 against Fig. 3, Mann–Whitney (n {}, {}) p", xa.len(), xb.len());
+                numbers.push(Quantity::p(name, mann_whitney_p(&xa, &xb)));
+            }
         }
     }
     let big: Vec<f64> = a.batch_times().into_iter().rev().take(2).collect();

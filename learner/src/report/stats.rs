@@ -114,6 +114,58 @@ pub fn t_critical(p: f64, df: f64) -> f64 {
     0.5 * (lo + hi)
 }
 
+/// The standard normal's upper tail P(Z ≥ z) (erfc via its continued fraction-free
+/// Chebyshev fit, relative error < 1.2e-7; enough for a p printed to three digits).
+fn normal_sf(z: f64) -> f64 {
+    // Numerical Recipes' erfcc form of the complementary error function.
+    let x = z / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.5 * x.abs());
+    let poly = -x * x - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let erfc = t * poly.exp();
+    0.5 * if x >= 0.0 { erfc } else { 2.0 - erfc }
+}
+
+/// Mann–Whitney U's two-sided p for samples `a` and `b`: the normal approximation with the
+/// tie correction and a continuity correction of ½ (`scipy.stats.mannwhitneyu(…,
+/// method="asymptotic")`). A rank test beside Welch's where a cell is heavy-tailed. NaN
+/// with an empty sample.
+pub fn mann_whitney_p(a: &[f64], b: &[f64]) -> f64 {
+    let (n1, n2) = (a.len(), b.len());
+    if n1 == 0 || n2 == 0 {
+        return f64::NAN;
+    }
+    let mut all: Vec<(f64, bool)> = a.iter().map(|&x| (x, true)).chain(b.iter().map(|&x| (x, false))).collect();
+    all.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let n = all.len();
+    let (mut rank_a, mut ties) = (0.0, 0.0);
+    let mut i = 0;
+    while i < n {
+        let mut j = i;
+        while j + 1 < n && all[j + 1].0 == all[i].0 {
+            j += 1;
+        }
+        // Ranks i+1 ..= j+1 share their mean.
+        let r = (i + j) as f64 / 2.0 + 1.0;
+        let t = (j - i + 1) as f64;
+        ties += t * t * t - t;
+        rank_a += r * all[i..=j].iter().filter(|x| x.1).count() as f64;
+        i = j + 1;
+    }
+    let (n1f, n2f, nf) = (n1 as f64, n2 as f64, n as f64);
+    let u1 = rank_a - n1f * (n1f + 1.0) / 2.0;
+    let mu = n1f * n2f / 2.0;
+    let sigma = (n1f * n2f / 12.0 * ((nf + 1.0) - ties / (nf * (nf - 1.0)))).sqrt();
+    let u = u1.max(n1f * n2f - u1);
+    let z = (u - mu - 0.5) / sigma;
+    (2.0 * normal_sf(z)).min(1.0)
+}
+
 /// Holm's step-down adjusted p-values of a family, in the input's order.
 pub fn holm(ps: &[f64]) -> Vec<f64> {
     let m = ps.len();
@@ -144,6 +196,17 @@ mod tests {
         // df 1 is Cauchy: P(|T| ≥ 1) = 1/2.
         assert!((t_two_sided_p(1.0, 1.0) - 0.5).abs() < 1e-12);
         assert!(t_two_sided_p(2.0, f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn mann_whitney_by_hand() {
+        // Complete separation, 3 against 3: U = 9, μ 4.5, σ √(9·7/12) = 2.291; z (9 − 4.5 − ½)/σ
+        // = 1.746, two-sided p 0.0809 (scipy: 0.08085).
+        let p = mann_whitney_p(&[4.0, 5.0, 6.0], &[1.0, 2.0, 3.0]);
+        assert!((p - 0.080_856).abs() < 1e-4, "{p}");
+        // Symmetric in its arguments, 1 for identical samples.
+        assert_eq!(p, mann_whitney_p(&[1.0, 2.0, 3.0], &[4.0, 5.0, 6.0]));
+        assert_eq!(mann_whitney_p(&[1.0, 2.0], &[1.0, 2.0]), 1.0);
     }
 
     #[test]
