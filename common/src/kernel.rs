@@ -198,6 +198,29 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".to_owned())
 }
 
+/// Runs `$avx512`, `$avx2` or `$portable` for `path` (each checked available).
+macro_rules! on_path {
+    ($path:expr, $avx512:expr, $avx2:expr, $portable:expr) => {
+        match $path {
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512 => {
+                assert!(has_avx512(), "this CPU has no AVX-512");
+                // SAFETY: the CPU has the features the function is compiled for.
+                unsafe { $avx512 }
+            }
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx2 => {
+                assert!(has_avx2_fma(), "this CPU has no AVX2 + FMA");
+                // SAFETY: as above.
+                unsafe { $avx2 }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            KernelPath::Avx512 | KernelPath::Avx2 => panic!("{} needs an x86-64 CPU", $path),
+            KernelPath::Portable => $portable,
+        }
+    };
+}
+
 /// One product's operands: `dst[m, n] (+)= A[m, k] · B[k, n]`.
 #[derive(Clone, Copy)]
 struct Mm<'a> {
@@ -265,23 +288,7 @@ pub fn matmul_on(
         assert!((k - 1) * b_rs + n <= b.len(), "matmul: rhs of {} floats too small", b.len());
     }
     let p = Mm { m, n, k, d_rs, a, a_rs, a_cs, b, b_rs, accumulate };
-    match path {
-        #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx512 => {
-            assert!(has_avx512(), "matmul: this CPU has no AVX-512");
-            // SAFETY: the CPU has the features the function is compiled for (checked above).
-            unsafe { x86::matmul_avx512(&p, dst) }
-        }
-        #[cfg(target_arch = "x86_64")]
-        KernelPath::Avx2 => {
-            assert!(has_avx2_fma(), "matmul: this CPU has no AVX2 + FMA");
-            // SAFETY: as above.
-            unsafe { x86::matmul_avx2(&p, dst) }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        KernelPath::Avx512 | KernelPath::Avx2 => panic!("matmul: {path} needs an x86-64 CPU"),
-        KernelPath::Portable => product::<1, 1>(&p, dst),
-    }
+    on_path!(path, x86::matmul_avx512(&p, dst), x86::matmul_avx2(&p, dst), product::<1, 1>(&p, dst));
 }
 
 /// The product with `R` rows × `C` column chunks of accumulators at a time; the tails use
@@ -484,29 +491,6 @@ mod x86 {
     pub(super) unsafe fn col_sums_avx2(x: &[f32], out: &mut [f32]) {
         super::col_sums_body(x, out);
     }
-}
-
-/// Runs `$avx512`, `$avx2` or `$portable` for `path` (each checked available).
-macro_rules! on_path {
-    ($path:expr, $avx512:expr, $avx2:expr, $portable:expr) => {
-        match $path {
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 => {
-                assert!(has_avx512(), "this CPU has no AVX-512");
-                // SAFETY: the CPU has the features the function is compiled for.
-                unsafe { $avx512 }
-            }
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx2 => {
-                assert!(has_avx2_fma(), "this CPU has no AVX2 + FMA");
-                // SAFETY: as above.
-                unsafe { $avx2 }
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            KernelPath::Avx512 | KernelPath::Avx2 => panic!("{} needs an x86-64 CPU", $path),
-            KernelPath::Portable => $portable,
-        }
-    };
 }
 
 /// tanh for f32, as Eigen's `generic_fast_tanh_float`: a [13/6] rational approximation on

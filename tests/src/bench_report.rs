@@ -95,6 +95,35 @@ fn env_figure_of(r: &Value, task: &str, dynamics: &str, actions: &str) -> Option
         .as_f64()
 }
 
+/// The kernel stage (`kernel_bench`): the canonical order's cost against `gemm`.
+fn kernel_section(kernel: &Value) -> String {
+    let mut s = String::new();
+    if let Some(rows) = kernel.as_array() {
+        s += "\n## What the canonical summation order costs (`kernel_bench`)\n\n";
+        s += "`common::kernel::matmul` (k in order, one FMA a step: the same bits on every path) against the `gemm` \
+              crate the learner used before (its micro-kernel, and so its bits, chosen from the CPU at run time: \
+              AVX-512 where the CPU has it, whichever path the canonical row uses), \
+              on the products of one fused PPO step; a transposed rhs includes the transpose the learner does. \
+              Ratio = canonical / gemm (above 1: the canonical order is slower).\n\n";
+        s += "| product | m × n × k | path | canonical µs | gemm µs | ratio | canonical GFLOP/s |\n|---|---|---|---|---|---|---|\n";
+        for row in rows {
+            s += &format!(
+                "| {} | {} × {} × {} | {} | {:.2} | {:.2} | {:.2} | {:.1} |\n",
+                row["what"].as_str().unwrap_or(""),
+                row["m"],
+                row["n"],
+                row["k"],
+                row["path"].as_str().unwrap_or(""),
+                row["canonical_us"].as_f64().unwrap_or(f64::NAN),
+                row["gemm_us"].as_f64().unwrap_or(f64::NAN),
+                row["ratio"].as_f64().unwrap_or(f64::NAN),
+                row["canonical_gflops"].as_f64().unwrap_or(f64::NAN),
+            );
+        }
+    }
+    s
+}
+
 /// `docs/benchmarks.md`.
 pub fn benchmarks_md(r: &Value) -> String {
     let mut s = String::new();
@@ -176,30 +205,7 @@ pub fn benchmarks_md(r: &Value) -> String {
         );
     }
 
-    if let Some(rows) = r["kernel"].as_array() {
-        s += "\n## What the canonical summation order costs (`kernel_bench`)\n\n";
-        s += "`common::kernel::matmul` (k in order, one FMA a step: the same bits on every path) against the `gemm` \
-              crate the learner used before (its micro-kernel, and so its bits, chosen from the CPU at run time: \
-              AVX-512 where the CPU has it, whichever path the canonical row uses), \
-              on the products of one fused PPO step; a transposed rhs includes the transpose the learner does. \
-              Ratio = canonical / gemm (above 1: the canonical order is slower).\n\n";
-        s += "| product | m × n × k | path | canonical µs | gemm µs | ratio | canonical GFLOP/s |\n|---|---|---|---|---|---|---|\n";
-        for row in rows {
-            s += &format!(
-                "| {} | {} × {} × {} | {} | {:.2} | {:.2} | {:.2} | {:.1} |\n",
-                row["what"].as_str().unwrap_or(""),
-                row["m"],
-                row["n"],
-                row["k"],
-                row["path"].as_str().unwrap_or(""),
-                row["canonical_us"].as_f64().unwrap_or(f64::NAN),
-                row["gemm_us"].as_f64().unwrap_or(f64::NAN),
-                row["ratio"].as_f64().unwrap_or(f64::NAN),
-                row["canonical_gflops"].as_f64().unwrap_or(f64::NAN),
-            );
-        }
-    }
-
+    s += &kernel_section(&r["kernel"]);
     s += &format!(
         "\n## Weight broadcast\n\n{}.\n\n| actors | all switched µs |\n|---|---|\n",
         r["broadcast"]["what"].as_str().unwrap_or("")

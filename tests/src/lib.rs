@@ -385,3 +385,49 @@ pub fn children(pid: u32) -> Vec<u32> {
 pub fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
 }
+
+/// The Python of the virtual environment `target/<name>` with `requirement` installed from
+/// PyPI, made on first use (CI included) and then reused; `ready` is Python code that
+/// succeeds once the environment is usable. Panics with what to install when it cannot be
+/// made: the tests that need it never skip.
+pub fn python_venv(name: &str, requirement: &str, ready: &str) -> PathBuf {
+    static MADE: std::sync::Mutex<Vec<(String, PathBuf)>> = std::sync::Mutex::new(Vec::new());
+    const LIMIT: Duration = Duration::from_secs(900);
+    let mut made = MADE.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some((_, py)) = made.iter().find(|(n, _)| n == name) {
+        return py.clone();
+    }
+    let venv = repo_root().join("target").join(name);
+    let py = venv.join("bin").join("python");
+    let is_ready = |py: &Path| {
+        Command::new(py)
+            .args(["-c", ready])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !is_ready(&py) {
+        let mut c = Command::new("python3");
+        c.args(["-m", "venv", "--clear"]).arg(&venv);
+        let out = run_bounded(c, LIMIT);
+        assert!(
+            out.status.success(),
+            "cannot create the Python virtual environment {} for {requirement} (needs python3 with venv): {}",
+            venv.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut c = Command::new(&py);
+        c.args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", requirement]);
+        let out = run_bounded(c, LIMIT);
+        assert!(
+            out.status.success() && is_ready(&py),
+            "cannot install {requirement} from PyPI into {}: {}{}",
+            venv.display(),
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    made.push((name.to_owned(), py.clone()));
+    py
+}

@@ -7,7 +7,6 @@ use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
 use dtppo_tests::{Csv, Guard, Scratch, run_bounded, wait_exit};
@@ -296,58 +295,12 @@ const UR_RTDE: &str = "ur-rtde==1.6.5";
 /// (CI included). Panics with what to install when it cannot be made: these tests never
 /// skip.
 fn ur_rtde_python() -> PathBuf {
-    static VENV: OnceLock<Mutex<Option<PathBuf>>> = OnceLock::new();
-    let mut slot = VENV.get_or_init(|| Mutex::new(None)).lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-    if let Some(p) = slot.as_ref() {
-        return p.clone();
-    }
-    let venv = dtppo_tests::repo_root().join("target").join("ur-rtde-venv");
-    let py = venv.join("bin").join("python");
-    let ready = |py: &Path| {
-        Command::new(py)
-            .args([
-                "-c",
-                "import importlib.metadata as m, rtde_receive, rtde_control, rtde_io, dashboard_client; \
-                          assert m.version('ur-rtde') == '1.6.5'",
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if !ready(&py) {
-        let out = run_bounded(
-            {
-                let mut c = Command::new("python3");
-                c.args(["-m", "venv", "--clear"]).arg(&venv);
-                c
-            },
-            LIMIT,
-        );
-        assert!(
-            out.status.success(),
-            "cannot create the Python virtual environment {} for the ur_rtde tests (needs python3 with venv): {}",
-            venv.display(),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let out = run_bounded(
-            {
-                let mut c = Command::new(&py);
-                c.args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", UR_RTDE]);
-                c
-            },
-            LIMIT,
-        );
-        assert!(
-            out.status.success() && ready(&py),
-            "cannot install {UR_RTDE} from PyPI into {}: {}{}",
-            venv.display(),
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    *slot = Some(py.clone());
-    py
+    dtppo_tests::python_venv(
+        "ur-rtde-venv",
+        UR_RTDE,
+        "import importlib.metadata as m, rtde_receive, rtde_control, rtde_io, dashboard_client; \
+         assert m.version('ur-rtde') == '1.6.5'",
+    )
 }
 
 /// Runs case `case` of `tests/ur_rtde/check.py` against a fresh emulator at `rate_hz`, in

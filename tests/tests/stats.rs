@@ -6,8 +6,8 @@
 //! included); the test never skips.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::PathBuf;
+use std::process::Command;
 use std::time::Duration;
 
 use dtppo_tests::{repo_root, run_bounded};
@@ -19,37 +19,7 @@ const SCIPY: &str = "scipy==1.17.1";
 
 /// The Python of `target/stats-venv` with scipy, made when missing.
 fn scipy_python() -> PathBuf {
-    let venv = repo_root().join("target").join("stats-venv");
-    let py = venv.join("bin").join("python");
-    let ready = |py: &Path| {
-        Command::new(py)
-            .args(["-c", "import scipy; assert scipy.__version__ == '1.17.1'"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if !ready(&py) {
-        let mut c = Command::new("python3");
-        c.args(["-m", "venv", "--clear"]).arg(&venv);
-        let out = run_bounded(c, LIMIT);
-        assert!(
-            out.status.success(),
-            "cannot create {} (needs python3 with venv): {}",
-            venv.display(),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let mut c = Command::new(&py);
-        c.args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", SCIPY]);
-        let out = run_bounded(c, LIMIT);
-        assert!(
-            out.status.success() && ready(&py),
-            "cannot install {SCIPY} from PyPI into {}: {}",
-            venv.display(),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    py
+    dtppo_tests::python_venv("stats-venv", SCIPY, "import scipy; assert scipy.__version__ == '1.17.1'")
 }
 
 fn row(out: &mut String, name: &str, family: &str, parts: &[(&CellRow, f64)], e: Est, holm_p: f64) {

@@ -184,25 +184,7 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
         let _ = writeln!(p, "| {} | {} | {} | {} | {} |", c.id, c.paper, word(f), word(d), measure);
     }
 
-    p += "\n## What ran\n\nFrom each figure's `runs.csv` (its provenance columns: task, δt, scheme, b, m, γ, λ, \
-          protocol, truncation, dynamics, actors, seed, physics steps, build and kernel per run). A row that did \
-          not run as its preset says is refused (`learner report` fails), so a faithful verdict comes only from \
-          runs of the authors' experiment.\n\n| figure | preset | what ran |\n|---|---|---|\n";
-    for fig in FIGURES {
-        for (preset, _) in PRESETS {
-            let Some(f) = Figure::load(figures, fig, preset)? else { continue };
-            let ran = match &f.ran {
-                claims::Ran::Recorded { runs, builds, kernels } => {
-                    format!("{runs} runs; build {}; kernel {}", builds.join(", "), kernels.join(", "))
-                }
-                claims::Ran::Unrecorded => "not recorded: the runs CSV predates the provenance columns (a build \
-                                            before the canonical kernel, whose bits depend on the CPU's SIMD)"
-                    .to_owned(),
-            };
-            let _ = writeln!(p, "| {fig} | `{preset}` | {ran} |");
-        }
-    }
-
+    p += &what_ran(figures)?;
     p += "\n## Where the two experiments disagree\n\n";
     let (mut compared, mut any) = (0, false);
     for (c, [f, d]) in CLAIMS.iter().zip(&all) {
@@ -295,6 +277,31 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
         }
     }
     Ok((p, csv))
+}
+
+/// The page's "What ran" section: per figure and preset, what its runs CSV says ran.
+fn what_ran(figures: &Path) -> Result<String, ReportError> {
+    let mut p = String::from(
+        "\n## What ran\n\nFrom each figure's `runs.csv` (its provenance columns: task, δt, scheme, b, m, γ, λ, \
+          protocol, truncation, dynamics, actors, seed, physics steps, build and kernel per run). A row that did \
+          not run as its preset says is refused (`learner report` fails), so a faithful verdict comes only from \
+          runs of the authors' experiment.\n\n| figure | preset | what ran |\n|---|---|---|\n",
+    );
+    for fig in FIGURES {
+        for (preset, _) in PRESETS {
+            let Some(f) = Figure::load(figures, fig, preset)? else { continue };
+            let ran = match &f.ran {
+                claims::Ran::Recorded { runs, builds, kernels } => {
+                    format!("{runs} runs; build {}; kernel {}", builds.join(", "), kernels.join(", "))
+                }
+                claims::Ran::Unrecorded => "not recorded: the runs CSV predates the provenance columns (a build \
+                                            before the canonical kernel, whose bits depend on the CPU's SIMD)"
+                    .to_owned(),
+            };
+            let _ = writeln!(p, "| {fig} | `{preset}` | {ran} |");
+        }
+    }
+    Ok(p)
 }
 
 /// The figures the page uses.

@@ -183,6 +183,25 @@ impl MoreSeeds {
     }
 }
 
+impl Preset {
+    /// Seeds of `cell`: the preset's, or more where a `more_seeds` entry matches it.
+    fn seeds_for(&self, cell: &Cell) -> u64 {
+        self.more_seeds.iter().filter(|m| m.matches(cell)).map(|m| m.seeds).fold(self.seeds, u64::max)
+    }
+
+    /// `more_seeds` may only add seeds.
+    fn check_more_seeds(&self) -> Result<(), SweepError> {
+        match self.more_seeds.iter().find(|m| m.seeds < self.seeds) {
+            Some(m) => Err(invalid(
+                "more_seeds.seeds",
+                m.seeds,
+                format!("at least the preset's seeds ({}): more_seeds only adds seeds", self.seeds),
+            )),
+            None => Ok(()),
+        }
+    }
+}
+
 fn one() -> u64 {
     1
 }
@@ -297,13 +316,7 @@ impl Spec {
         if p.seeds == 0 {
             return Err(invalid("seeds", 0, "at least 1"));
         }
-        if let Some(m) = p.more_seeds.iter().find(|m| m.seeds < p.seeds) {
-            return Err(invalid(
-                "more_seeds.seeds",
-                m.seeds,
-                format!("at least the preset's seeds ({}): more_seeds only adds seeds", p.seeds),
-            ));
-        }
+        p.check_more_seeds()?;
         if p.total_physics_steps == 0 {
             return Err(invalid("total_physics_steps", 0, "at least 1"));
         }
@@ -361,13 +374,7 @@ impl Spec {
                         for &mini in &minis {
                             let index = cells.len();
                             let (cell, base) = self.cell(index, task, dt, scheme, batch, mini, ratio, p)?;
-                            let seeds = p
-                                .more_seeds
-                                .iter()
-                                .filter(|m| m.matches(&cell))
-                                .map(|m| m.seeds)
-                                .fold(p.seeds, u64::max);
-                            for seed in p.first_seed..p.first_seed + seeds {
+                            for seed in p.first_seed..p.first_seed + p.seeds_for(&cell) {
                                 let run_id = format!("{}-{}-{}-s{seed}", self.name, preset, cell.key);
                                 let mut args = base.clone();
                                 args.extend(["--seed".into(), seed.to_string()]);

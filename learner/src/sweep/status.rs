@@ -24,11 +24,7 @@ pub fn report(dir: &Path) -> Result<String, SweepError> {
             Err(e) => (Default::default(), format!("squeue: {e}\n")),
         }
     };
-    let stuck: Vec<String> = tasks
-        .values()
-        .filter(|t| t.state == "PENDING" && slurm::stuck_reason(&t.reason))
-        .map(|t| format!("{} ({})", t.id, t.reason))
-        .collect();
+    let stuck: Vec<String> = tasks.values().filter(|t| t.stuck()).map(|t| format!("{} ({})", t.id, t.reason)).collect();
     if !stuck.is_empty() {
         let _ = writeln!(queue_note, "cannot start (waiting does not resolve it): {}", stuck.join(", "));
     }

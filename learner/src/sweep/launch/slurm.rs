@@ -433,6 +433,13 @@ pub struct Task {
     pub id: String,
 }
 
+impl Task {
+    /// Pending for a reason waiting cannot resolve ([`stuck_reason`]).
+    pub fn stuck(&self) -> bool {
+        self.state == "PENDING" && stuck_reason(&self.reason)
+    }
+}
+
 /// [`queue`] with each task's pending reason and id.
 pub fn queue_with_reasons(jf: &JobFile) -> Result<BTreeMap<usize, Task>, SweepError> {
     let subs = submitted(&jf.sweep_dir);
@@ -523,6 +530,62 @@ pub fn count(jf: &JobFile, queue: &BTreeMap<usize, String>) -> (Counts, Vec<RunS
     (c, states)
 }
 
+/// Refuses, before submitting, what no node of the partition can ever run ([`cannot_start`]);
+/// a partition whose limits cannot be read is only warned about.
+fn preflight(jf: &JobFile, o: &SlurmOptions) -> Result<(), SweepError> {
+    match partition_limits(o.spec.partition.as_deref()) {
+        Ok(limits) => match cannot_start(jf, o, &limits) {
+            Some(why) => Err(SweepError::Slurm(format!("Slurm cannot start this sweep, nothing was submitted: {why}"))),
+            None => Ok(()),
+        },
+        Err(e) => {
+            eprintln!("warning: cannot read the partition's limits ({e}); submitting without checking them");
+            Ok(())
+        }
+    }
+}
+
+/// Tasks pending for a reason waiting cannot resolve: job index → (reason, first seen).
+#[derive(Debug, Default)]
+struct Stuck(BTreeMap<usize, (String, Instant)>);
+
+impl Stuck {
+    /// Forgets tasks that left that state, reports (once) and times the ones that entered it.
+    fn observe(&mut self, jf: &JobFile, q: &BTreeMap<usize, Task>, grace_s: f64) {
+        self.0.retain(|i, (r, _)| q.get(i).is_some_and(|t| t.stuck() && &t.reason == r));
+        for (&i, t) in q {
+            if t.stuck() && !self.0.contains_key(&i) {
+                eprintln!(
+                    "task {} ({}) is pending: {} — Slurm will not start it as asked (giving up after {grace_s:.0} s)",
+                    t.id, jf.jobs[i].run_id, t.reason
+                );
+                self.0.insert(i, (t.reason.clone(), Instant::now()));
+            }
+        }
+    }
+
+    /// Once a task has been stuck for the grace: cancels (or leaves) every stuck task and
+    /// ends the watch with an error naming the reason.
+    fn give_up_after_grace(&self, q: &BTreeMap<usize, Task>, o: &SlurmOptions) -> Result<(), SweepError> {
+        let Some((_, (reason, _))) =
+            self.0.iter().find(|(_, (_, since))| since.elapsed().as_secs_f64() >= o.stuck_grace_s)
+        else {
+            return Ok(());
+        };
+        let ids: Vec<String> = self.0.keys().filter_map(|i| q.get(i).map(|t| t.id.clone())).collect();
+        let what = if o.cancel_stuck {
+            slurm_cmd("scancel", &ids)?;
+            format!("cancelled {} stuck task(s) ({})", ids.len(), ids.join(" "))
+        } else {
+            format!("left {} stuck task(s) in the queue ({}; `scancel` them)", ids.len(), ids.join(" "))
+        };
+        Err(SweepError::Slurm(format!(
+            "the sweep cannot start: task(s) pending for {reason}, which waiting does not resolve; {what}. \
+             Check the request against the partition (`scontrol show partition`) and the extra sbatch options"
+        )))
+    }
+}
+
 /// What a Slurm invocation did.
 #[derive(Debug, Clone, Default)]
 pub struct SlurmReport {
@@ -539,22 +602,13 @@ pub struct SlurmReport {
 /// Submits what is missing or failed and, with `wait`, watches until every run finished
 /// or used its attempts, resubmitting the tasks that left the queue unfinished.
 pub fn run(jf: &JobFile, o: &SlurmOptions) -> Result<SlurmReport, SweepError> {
-    // Refuse before submitting what no node of the partition can ever run.
-    match partition_limits(o.spec.partition.as_deref()) {
-        Ok(limits) => {
-            if let Some(why) = cannot_start(jf, o, &limits) {
-                return Err(SweepError::Slurm(format!("Slurm cannot start this sweep, nothing was submitted: {why}")));
-            }
-        }
-        Err(e) => eprintln!("warning: cannot read the partition's limits ({e}); submitting without checking them"),
-    }
+    preflight(jf, o)?;
     let mut rep = SlurmReport::default();
     let mut tries = vec![0u32; jf.jobs.len()];
     let mut last = String::new();
     let start = Instant::now();
     let mut failures = 0;
-    // Tasks pending for a reason waiting cannot resolve: job index → (reason, first seen).
-    let mut stuck: BTreeMap<usize, (String, Instant)> = BTreeMap::new();
+    let mut stuck = Stuck::default();
     loop {
         let q = match queue_with_reasons(jf) {
             Ok(q) => {
@@ -570,32 +624,8 @@ pub fn run(jf: &JobFile, o: &SlurmOptions) -> Result<SlurmReport, SweepError> {
             }
             Err(e) => return Err(e),
         };
-        stuck.retain(|i, (r, _)| q.get(i).is_some_and(|t| t.state == "PENDING" && &t.reason == r));
-        for (&i, t) in &q {
-            if t.state == "PENDING" && stuck_reason(&t.reason) && !stuck.contains_key(&i) {
-                eprintln!(
-                    "task {} ({}) is pending: {} — Slurm will not start it as asked (giving up after {:.0} s)",
-                    t.id, jf.jobs[i].run_id, t.reason, o.stuck_grace_s
-                );
-                stuck.insert(i, (t.reason.clone(), Instant::now()));
-            }
-        }
-        if let Some((_, (reason, _))) =
-            stuck.iter().find(|(_, (_, since))| since.elapsed().as_secs_f64() >= o.stuck_grace_s)
-        {
-            let reason = reason.clone();
-            let ids: Vec<String> = stuck.keys().filter_map(|i| q.get(i).map(|t| t.id.clone())).collect();
-            let what = if o.cancel_stuck {
-                slurm_cmd("scancel", &ids)?;
-                format!("cancelled {} stuck task(s) ({})", ids.len(), ids.join(" "))
-            } else {
-                format!("left {} stuck task(s) in the queue ({}; `scancel` them)", ids.len(), ids.join(" "))
-            };
-            return Err(SweepError::Slurm(format!(
-                "the sweep cannot start: task(s) pending for {reason}, which waiting does not resolve; {what}. \
-                 Check the request against the partition (`scontrol show partition`) and the extra sbatch options"
-            )));
-        }
+        stuck.observe(jf, &q, o.stuck_grace_s);
+        stuck.give_up_after_grace(&q, o)?;
         let q: BTreeMap<usize, String> = q.into_iter().map(|(i, t)| (i, t.state)).collect();
         let (c, states) = count(jf, &q);
         let free = |i: usize| !q.contains_key(&i) && matches!(states[i], RunState::Unfinished | RunState::Missing);
@@ -608,12 +638,12 @@ pub fn run(jf: &JobFile, o: &SlurmOptions) -> Result<SlurmReport, SweepError> {
             jf.jobs.len(),
             c.running,
             c.pending,
-            if stuck.is_empty() { String::new() } else { format!(" ({} cannot start)", stuck.len()) },
+            if stuck.0.is_empty() { String::new() } else { format!(" ({} cannot start)", stuck.0.len()) },
             retry.len(),
             given_up.len()
         );
         if line != last {
-            let eta = if !stuck.is_empty() {
+            let eta = if !stuck.0.is_empty() {
                 ", ETA cannot start".to_owned()
             } else if live {
                 format!(", ETA {}", fmt_duration(c.eta_s(c.running.max(1))))
