@@ -129,6 +129,19 @@ impl Figure {
         v
     }
 
+    /// This figure with only the cells `other` has (the same δt, scheme and batch time) and
+    /// their runs: a quick-scale figure on a full-budget grid's cells.
+    pub fn restricted_to(self, other: &Figure) -> Figure {
+        let keep = |c: &CellRow| {
+            other.cells.iter().any(|o| {
+                o.dt == c.dt && o.scheme == c.scheme && (o.batch_time_s - c.batch_time_s).abs() < 1e-9
+            })
+        };
+        let cells: Vec<CellRow> = self.cells.into_iter().filter(keep).collect();
+        let runs = self.runs.into_iter().filter(|r| cells.iter().any(|c| c.key == r.0)).collect();
+        Figure { cells, curves: self.curves, ran: self.ran, runs }
+    }
+
     /// The finished runs' overall average returns of cell `key` (from `runs.csv`).
     pub fn values(&self, key: &str) -> Vec<f64> {
         self.runs.iter().filter(|r| r.0 == key).map(|r| r.2).collect()
@@ -602,6 +615,40 @@ mod tests {
         let e = Figure::load(&dir, "fig6", "quick-paper").err().expect("refused").to_string();
         assert!(e.contains("`dynamics` = \"geometry\"") && e.contains("\"pybullet\""), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_quick_figure_restricted_to_a_full_budget_grid_decides_on_those_cells_only() {
+        // Quick: δt 2 is decided below δt 16 at T 8 but level with it at T 32; the full-budget
+        // grid has T 32 only, so the restricted claim 2 is undecided where the whole is not.
+        let runs = vec![("dt-aware-2-8".to_owned(), 1, 0.0), ("dt-aware-2-32".to_owned(), 1, 4.0)];
+        let quick = Figure {
+            cells: vec![
+                cell(2.0, "dt-aware", 8.0, (0.0, 0.5), (0.0, 1.0)),
+                cell(16.0, "dt-aware", 8.0, (4.0, 0.5), (0.0, 1.0)),
+                cell(2.0, "dt-aware", 32.0, (4.0, 0.5), (0.0, 1.0)),
+                cell(16.0, "dt-aware", 32.0, (4.2, 0.5), (0.0, 1.0)),
+            ],
+            curves: None,
+            ran: Ran::Unrecorded,
+            runs,
+        };
+        let full = Figure {
+            cells: vec![
+                cell(2.0, "dt-aware", 32.0, (9.0, 0.5), (0.0, 1.0)),
+                cell(16.0, "dt-aware", 32.0, (9.0, 0.5), (0.0, 1.0)),
+            ],
+            curves: None,
+            ran: Ran::Unrecorded,
+            runs: Vec::new(),
+        };
+        assert_eq!(claim2(Some(&quick)).expect("computes").word, Word::Opposite);
+        let same = quick.restricted_to(&full);
+        assert_eq!(same.cells.iter().map(|c| c.batch_time_s).collect::<Vec<_>>(), vec![32.0, 32.0]);
+        assert_eq!(same.runs, vec![("dt-aware-2-32".to_owned(), 1, 4.0)]);
+        let v = claim2(Some(&same)).expect("computes");
+        assert_eq!(v.word, Word::Undecided);
+        assert!((v.numbers[0].value.mean + 0.2).abs() < 1e-9, "{:?}", v.numbers[0]);
     }
 
     #[test]

@@ -17,6 +17,13 @@ pub use table::ReportError;
 /// The two presets the page sets side by side: (preset, column title).
 pub const PRESETS: [(&str, &str); 2] = [("quick-paper", "faithful"), ("quick", "dtppo default")];
 
+/// The paper's budget (10 M physics steps) for the claims whose quick-scale verdict the
+/// budget may change: (preset, column title), faithful first as in [`PRESETS`].
+pub const FULL_PRESETS: [(&str, &str); 2] = [("full-budget-paper", "faithful"), ("full-budget", "dtppo default")];
+
+/// The claims run at [`FULL_PRESETS`], by id.
+const FULL_BUDGET_CLAIMS: [&str; 2] = ["1", "2"];
+
 /// The b at δt0 of Fig. 2's "default" line.
 const FIG2_DEFAULT_B: usize = 2000;
 
@@ -185,6 +192,8 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
     }
 
     p += &what_ran(figures)?;
+    let (full, budget_tested) = at_the_papers_budget(figures, &all)?;
+    p += &full;
     p += "\n## Where the two experiments disagree\n\n";
     let (mut compared, mut any) = (0, false);
     for (c, [f, d]) in CLAIMS.iter().zip(&all) {
@@ -234,9 +243,19 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
             differs.join(", ")
         );
     }
-    p += "\nNo experiment here has yet tested why a faithful verdict differs from the paper's claim: the \
-          quick scale (seeds, budget, the batch-time grid) and the engine (rapier against Bullet, \
-          docs/physics.md) are both candidates, neither is ruled out.\n";
+    if budget_tested.is_empty() {
+        p += "\nNo experiment here has yet tested why a faithful verdict differs from the paper's claim: the \
+              quick scale (seeds, budget, the batch-time grid) and the engine (rapier against Bullet, \
+              docs/physics.md) are both candidates, neither is ruled out.\n";
+    } else {
+        let _ = writeln!(
+            p,
+            "\nThe budget is tested for {} (\"At the paper's budget\" above); nothing else here has tested why a \
+             faithful verdict differs from the paper's claim: the seeds, the batch-time grid and the engine \
+             (rapier against Bullet, docs/physics.md) are candidates, none is ruled out.",
+            budget_tested.join(" and ")
+        );
+    }
 
     p += "\n## Numbers\n";
     for (c, [f, d]) in CLAIMS.iter().zip(&all) {
@@ -279,6 +298,95 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
     Ok((p, csv))
 }
 
+/// The page's "At the paper's budget" section: claims 1 and 2 decided again on the
+/// [`FULL_PRESETS`] runs, beside the quick-scale verdict of the same contrast on the same
+/// cells (the quick figure restricted to the cells the full-budget grid has). Returns the
+/// section and the names of the claims whose faithful verdict it decided at both scales.
+fn at_the_papers_budget(figures: &Path, quick: &[[Verdict; 2]]) -> Result<(String, Vec<String>), ReportError> {
+    let mut p = String::from(
+        "\n## At the paper's budget\n\nClaims 1 and 2 decided again on runs of the paper's budget, 10 M physics \
+         steps a run (`PRESET=full-budget-paper`, faithful; `PRESET=full-budget`, default), on their deciding \
+         cells only (δt 2, 16 and 64; claim 2 at T = 32 s), with the plan and test of the quick verdicts. \
+         *3 M, same cells* is the quick-scale verdict of the same contrast on those cells alone, the one the \
+         10 M verdict is set against: the budget changes the verdict where the two differ.\n\n\
+         | claim | experiment | 3 M, all cells | 3 M, same cells | 10 M, same cells | 3 M → 10 M |\n\
+         |---|---|---|---|---|---|\n",
+    );
+    let mut numbers = String::new();
+    let mut tested = Vec::new();
+    for (c, pair) in CLAIMS.iter().zip(quick) {
+        if !FULL_BUDGET_CLAIMS.contains(&c.id) {
+            continue;
+        }
+        let mut decided_faithful = false;
+        let mut rows: Vec<(String, Verdict)> = Vec::new();
+        for (((preset, title), (full_preset, _)), quick_all) in PRESETS.iter().zip(FULL_PRESETS).zip(pair) {
+            for f in c.figs {
+                Figure::load(figures, f, full_preset)?;
+            }
+            let full_figs = |fig: &str| Figure::load(figures, fig, full_preset).ok().flatten();
+            let full = verdict(c, &full_figs)?;
+            let same_cells = |fig: &str| {
+                let q = Figure::load(figures, fig, preset).ok().flatten()?;
+                Some(q.restricted_to(&full_figs(fig)?))
+            };
+            let quick_same = verdict(c, &same_cells)?;
+            let word = |v: &Verdict| match v.word {
+                Word::NotRun => "not run yet".to_owned(),
+                w => format!("{} (n = {})", w.text(), v.seeds),
+            };
+            let change = match (quick_same.word, full.word) {
+                (Word::NotRun, _) | (_, Word::NotRun) => "—".to_owned(),
+                (a, b) if a == b => format!("unchanged ({})", a.text()),
+                (a, b) => format!("changed: {} at 3 M steps, {} at 10 M", a.text(), b.text()),
+            };
+            if full.word != Word::NotRun && quick_same.word != Word::NotRun && *title == "faithful" {
+                decided_faithful = true;
+            }
+            let _ = writeln!(
+                p,
+                "| {} | {title} | {} | {} | {} | {change} |",
+                c.id,
+                word(quick_all),
+                word(&quick_same),
+                word(&full)
+            );
+            rows.push((format!("{title}, 3 M steps, same cells"), quick_same));
+            rows.push((format!("{title}, 10 M steps"), full));
+        }
+        if decided_faithful {
+            tested.push(c.name());
+        }
+        if rows.iter().all(|(_, v)| v.numbers.is_empty()) {
+            continue;
+        }
+        let _ = writeln!(
+            numbers,
+            "\n#### {} at the paper's budget\n\n| quantity | {} |\n|{}",
+            capitalised(&c.name()),
+            rows.iter().map(|(t, _)| t.as_str()).collect::<Vec<_>>().join(" | "),
+            "---|".repeat(rows.len() + 1)
+        );
+        let mut names: Vec<&str> = Vec::new();
+        for (_, v) in &rows {
+            for q in &v.numbers {
+                if !names.contains(&q.name.as_str()) {
+                    names.push(&q.name);
+                }
+            }
+        }
+        for n in names {
+            let cells: Vec<String> = rows
+                .iter()
+                .map(|(_, v)| v.numbers.iter().find(|q| q.name == n).map_or("—".to_owned(), |q| q.show()))
+                .collect();
+            let _ = writeln!(numbers, "| {n} | {} |", cells.join(" | "));
+        }
+    }
+    p += &numbers;
+    Ok((p, tested))
+}
+
 /// The page's "What ran" section: per figure and preset, what its runs CSV says ran.
 fn what_ran(figures: &Path) -> Result<String, ReportError> {
     let mut p = String::from(
@@ -288,7 +396,7 @@ fn what_ran(figures: &Path) -> Result<String, ReportError> {
           runs of the authors' experiment.\n\n| figure | preset | what ran |\n|---|---|---|\n",
     );
     for fig in FIGURES {
-        for (preset, _) in PRESETS {
+        for (preset, _) in PRESETS.iter().chain(&FULL_PRESETS) {
             let Some(f) = Figure::load(figures, fig, preset)? else { continue };
             let ran = match &f.ran {
                 claims::Ran::Recorded { runs, builds, kernels } => {
@@ -307,13 +415,13 @@ fn what_ran(figures: &Path) -> Result<String, ReportError> {
 /// The figures the page uses.
 pub const FIGURES: [&str; 6] = ["fig1", "fig2", "fig3", "fig4", "fig6", "fig7"];
 
-/// Copies every finished sweep of [`FIGURES`] × [`PRESETS`] found under `sweeps`
-/// (`<sweeps>/<fig>-<preset>/`: summary, runs and curves CSVs, figure PNG and SVG) into
-/// `figures` as `<fig>-<preset>-summary.csv`, … Returns the sweeps copied.
+/// Copies every finished sweep of [`FIGURES`] × ([`PRESETS`] and [`FULL_PRESETS`]) found
+/// under `sweeps` (`<sweeps>/<fig>-<preset>/`: summary, runs and curves CSVs, figure PNG and
+/// SVG) into `figures` as `<fig>-<preset>-summary.csv`, … Returns the sweeps copied.
 pub fn collect(sweeps: &Path, figures: &Path) -> Result<Vec<String>, ReportError> {
     let mut copied = Vec::new();
     for fig in FIGURES {
-        for (preset, _) in PRESETS {
+        for (preset, _) in PRESETS.iter().chain(&FULL_PRESETS) {
             let dir = sweeps.join(format!("{fig}-{preset}"));
             if !dir.join("summary.csv").exists() {
                 continue;
