@@ -2,6 +2,7 @@
 //! killing them on drop, and reading a run folder's CSV files.
 
 pub mod bench_report;
+pub mod structure;
 pub mod transport;
 
 use std::path::{Path, PathBuf};

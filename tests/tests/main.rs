@@ -19,3 +19,4 @@ pub fn learner_run(s: &dtppo_tests::Scratch, extra: &[&str]) -> Command {
     dtppo_tests::learner_run_with(LEARNER, ACTOR, s, extra)
 }
 mod robot;
+mod structure;

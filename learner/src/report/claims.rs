@@ -133,9 +133,10 @@ impl Figure {
     /// their runs: a quick-scale figure on a full-budget grid's cells.
     pub fn restricted_to(self, other: &Figure) -> Figure {
         let keep = |c: &CellRow| {
-            other.cells.iter().any(|o| {
-                o.dt == c.dt && o.scheme == c.scheme && (o.batch_time_s - c.batch_time_s).abs() < 1e-9
-            })
+            other
+                .cells
+                .iter()
+                .any(|o| o.dt == c.dt && o.scheme == c.scheme && (o.batch_time_s - c.batch_time_s).abs() < 1e-9)
         };
         let cells: Vec<CellRow> = self.cells.into_iter().filter(keep).collect();
         let runs = self.runs.into_iter().filter(|r| cells.iter().any(|c| c.key == r.0)).collect();
