@@ -12,7 +12,7 @@ use common::config::Resolved;
 
 use crate::checkpoint::write_bytes_atomic;
 use crate::intake::{RejectReason, Rejections};
-use crate::train::TrainError;
+use crate::train::error::TrainError;
 
 /// One row of `metrics.csv`, written after every update.
 #[derive(Debug, Clone)]
