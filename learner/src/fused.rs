@@ -7,8 +7,8 @@
 //! scalar elementwise kernels. Here each layer is one [`common::kernel::matmul`] (the
 //! canonical summation order, the same bits on AVX-512, AVX2 and the portable path), the
 //! elementwise work is one [`common::kernel`] pass per layer, and nothing is allocated per
-//! step. The maths is exactly `ppo::ActorCritic::loss` differentiated by
-//! hand; the tests in `ppo.rs` check loss and gradient against burn's autodiff.
+//! step. The maths is exactly `ppo/reference.rs`'s burn graph differentiated by
+//! hand; the tests there check loss and gradient against burn's autodiff.
 //!
 //! Parameters live in one flat vector: the policy in [`common::policy`]'s layout
 //! (`w1,b1,w2,b2,w3,b3,log_std`) followed by the value net (`w1,b1,w2,b2,w3,b3`).

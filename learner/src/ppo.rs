@@ -14,17 +14,15 @@
 //!   code), no value clipping, no entropy bonus, no gradient clipping;
 //! - each minibatch step's loss and gradient come from [`crate::fused`] (both MLPs' forward,
 //!   loss and backward hand-fused; ~7× faster than the autodiff graph, see
-//!   `docs/learner-profile.md`), checked in the tests against this file's burn-graph loss;
-//!   burn's Adam applies them to one flat parameter tensor holding both nets;
+//!   `docs/learner-profile.md`), checked in the tests against the burn-graph loss of
+//!   `ppo/reference.rs`; burn's Adam applies them to one flat parameter tensor holding both nets;
 //! - advantages normalised once per update over the whole batch (mean, unbiased std + 1e-8,
 //!   as `torch.Tensor.std`), then `epochs` passes of shuffled minibatches, one Adam step each.
 
-use burn::module::{Module, Param};
+use burn::module::{Module, Param, ParamId};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use common::hparams::even_split;
-#[cfg(test)]
-use common::policy::HIDDEN;
 use common::policy::PolicyShape;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -33,12 +31,14 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::fused;
 
-mod state;
-pub use state::PpoState;
-
-/// ln √(2π), the constant of a unit Gaussian's log density (same as `common::policy`).
+mod batch;
+mod loss;
 #[cfg(test)]
-const HALF_LN_2PI: f32 = 0.918_938_5;
+mod reference;
+mod state;
+pub use batch::{Batch, BatchError};
+pub use loss::{LossTerms, UpdateStats, normalize_advantages, ppo_loss_terms};
+pub use state::PpoState;
 
 /// Hyper-parameters of one PPO learner (the paper's values in parentheses).
 #[derive(Debug, Clone, PartialEq)]
@@ -68,71 +68,6 @@ impl PpoConfig {
     }
 }
 
-/// One batch of exactly b transitions, row-major, ready for an update.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Batch {
-    /// Observations `[b * obs_dim]`.
-    pub obs: Vec<f32>,
-    /// Actions as sampled (unclipped) `[b * act_dim]`.
-    pub actions: Vec<f32>,
-    /// Behaviour-policy log-probabilities of `actions` `[b]`.
-    pub log_probs: Vec<f32>,
-    /// Raw GAE advantages, not normalised `[b]`.
-    pub advantages: Vec<f32>,
-    /// Value targets = advantage + V `[b]`.
-    pub returns: Vec<f32>,
-}
-
-impl Batch {
-    /// Number of transitions b (the length of `log_probs`).
-    pub fn len(&self) -> usize {
-        self.log_probs.len()
-    }
-
-    /// Whether the batch holds no transition.
-    pub fn is_empty(&self) -> bool {
-        self.log_probs.is_empty()
-    }
-
-    /// Checks that every field holds b rows of the given sizes; returns b.
-    pub fn check(&self, obs_dim: usize, act_dim: usize) -> Result<usize, BatchError> {
-        let b = self.len();
-        if b == 0 {
-            return Err(BatchError::Empty);
-        }
-        let fields = [
-            ("obs", self.obs.len(), b * obs_dim),
-            ("actions", self.actions.len(), b * act_dim),
-            ("advantages", self.advantages.len(), b),
-            ("returns", self.returns.len(), b),
-        ];
-        for (field, got, expected) in fields {
-            if got != expected {
-                return Err(BatchError::WrongLength { field, expected, got });
-            }
-        }
-        Ok(b)
-    }
-}
-
-/// Why a [`Batch`] cannot be used for an update.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum BatchError {
-    /// The batch has no transition.
-    #[error("the batch is empty")]
-    Empty,
-    /// A field's length does not match b rows (b = `log_probs.len()`).
-    #[error("batch field `{field}` holds {got} floats, expected {expected}")]
-    WrongLength {
-        /// The field's name.
-        field: &'static str,
-        /// b × its row size.
-        expected: usize,
-        /// Its actual length.
-        got: usize,
-    },
-}
-
 /// Why flat weights could not be loaded into a network.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum LoadWeightsError {
@@ -146,81 +81,6 @@ pub enum LoadWeightsError {
     },
 }
 
-/// Means over all minibatch steps of one update (CleanRL's `losses/*` metrics).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct UpdateStats {
-    /// Clipped surrogate loss.
-    pub policy_loss: f32,
-    /// Value MSE (without `vf_coef`).
-    pub value_loss: f32,
-    /// CleanRL's k3 estimator `((ratio − 1) − log ratio).mean()`.
-    pub approx_kl: f32,
-    /// Fraction of samples with `|ratio − 1| > clip_coef`.
-    pub clipfrac: f32,
-    /// True if a non-finite loss or non-finite weights were seen and the update was abandoned: weights and optimiser
-    /// state are those from before the update (the shuffle RNG has still advanced by one
-    /// update); the losses above are then partial means and may be non-finite.
-    pub skipped: bool,
-}
-
-/// The four loss terms of [`ppo_loss_terms`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LossTerms {
-    /// Clipped surrogate loss.
-    pub policy_loss: f32,
-    /// Value MSE.
-    pub value_loss: f32,
-    /// `((ratio − 1) − log ratio).mean()`.
-    pub approx_kl: f32,
-    /// Fraction with `|ratio − 1| > clip`.
-    pub clipfrac: f32,
-}
-
-/// Host reference of the minibatch loss, over plain slices (for tests and for reading).
-///
-/// `adv` must already be normalised. The total loss is `policy_loss + vf_coef * value_loss`.
-pub fn ppo_loss_terms(
-    new_log_probs: &[f32],
-    old_log_probs: &[f32],
-    adv: &[f32],
-    values: &[f32],
-    returns: &[f32],
-    clip: f32,
-) -> LossTerms {
-    let n = new_log_probs.len() as f64;
-    let (mut pg, mut v, mut kl, mut cf) = (0f64, 0f64, 0f64, 0f64);
-    for i in 0..new_log_probs.len() {
-        let logratio = f64::from(new_log_probs[i] - old_log_probs[i]);
-        let ratio = logratio.exp();
-        let a = f64::from(adv[i]);
-        let clipped = ratio.clamp(1.0 - f64::from(clip), 1.0 + f64::from(clip));
-        pg += (-a * ratio).max(-a * clipped);
-        v += f64::from(values[i] - returns[i]).powi(2);
-        kl += (ratio - 1.0) - logratio;
-        cf += f64::from(u8::from((ratio - 1.0).abs() > f64::from(clip)));
-    }
-    LossTerms {
-        policy_loss: (pg / n) as f32,
-        value_loss: (v / n) as f32,
-        approx_kl: (kl / n) as f32,
-        clipfrac: (cf / n) as f32,
-    }
-}
-
-/// Advantages normalised over the whole batch: `(a − mean) / (std + 1e-8)`, std unbiased
-/// (n − 1, as `torch.Tensor.std`; a single row gets std 0).
-pub fn normalize_advantages(adv: &[f32]) -> Vec<f32> {
-    let n = adv.len();
-    if n == 0 {
-        return Vec::new();
-    }
-    // f64 accumulation: b is up to tens of thousands and the mean must not drift.
-    let mean = adv.iter().map(|&a| f64::from(a)).sum::<f64>() / n as f64;
-    let var = adv.iter().map(|&a| (f64::from(a) - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
-    let denom = var.sqrt() + 1e-8;
-    adv.iter().map(|&a| ((f64::from(a) - mean) / denom) as f32).collect()
-}
-
 /// The trainable parameters of both nets as one flat vector (see [`fused`] for the layout:
 /// the policy in [`common::policy`]'s flat layout, then the value net `w1,b1,w2,b2,w3,b3`).
 ///
@@ -231,68 +91,6 @@ pub fn normalize_advantages(adv: &[f32]) -> Vec<f32> {
 struct ActorCritic {
     /// `[P]`
     params: Param<Tensor<1>>,
-}
-
-/// tanh as `2σ(2x) − 1` (the burn reference graph; flex's own `tanh` is a slow scalar call).
-#[cfg(test)]
-fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    burn::tensor::activation::sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
-}
-
-/// One minibatch, already on the device (inputs carry no autodiff).
-#[cfg(test)]
-struct Minibatch {
-    obs: Tensor<2>,      // [n, obs]
-    act: Tensor<2>,      // [n, act]
-    old_logp: Tensor<1>, // [n]
-    adv: Tensor<1>,      // [n], normalised
-    ret: Tensor<1>,      // [n]
-}
-
-#[cfg(test)]
-impl ActorCritic {
-    /// One MLP of the flat vector as a burn graph: `tanh(tanh(x W1 + b1) W2 + b2) W3 + b3`.
-    fn mlp(&self, at: &fused::MlpAt, x: Tensor<2>) -> Tensor<2> {
-        let p = self.params.val();
-        let block = |from: usize, to: usize| p.clone().narrow(0, from, to - from);
-        let (i, o, h) = (at.d_in, at.d_out, HIDDEN[0]);
-        let layer = |x: Tensor<2>, w: usize, b: usize, end: usize, d_in: usize, d_out: usize| {
-            x.matmul(block(w, b).reshape([d_in, d_out])) + block(b, end).reshape([1, d_out])
-        };
-        let x = tanh(layer(x, at.w1, at.b1, at.w2, i, h)); // [n, 64]
-        let x = tanh(layer(x, at.w2, at.b2, at.w3, h, h)); // [n, 64]
-        layer(x, at.w3, at.b3, at.end, h, o) // [n, out]
-    }
-
-    /// The PPO loss as a burn autodiff graph: the specification [`fused::loss_and_grad`] is
-    /// tested against. Returns the differentiable total loss `[1]` and the detached stats
-    /// `[pg_loss, v_loss, approx_kl, clipfrac]` `[4]`.
-    fn loss(&self, l: &fused::Layout, mb: Minibatch, clip: f32, vf_coef: f32) -> (Tensor<1>, Tensor<1>) {
-        let Minibatch { obs, act, old_logp, adv, ret } = mb;
-        let [n, act_dim] = act.dims();
-        let mean = self.mlp(&l.policy, obs.clone()); // [n, act]
-        let log_std = self.params.val().narrow(0, l.log_std, act_dim); // [act]
-        let inv_std = log_std.clone().neg().exp().reshape([1, act_dim]); // [1, act]
-        let z = (act - mean) * inv_std; // [n, act]
-        let quad = z.square().sum_dim(1).reshape([n]).mul_scalar(-0.5); // [n]
-        let norm = log_std.sum().add_scalar(act_dim as f32 * HALF_LN_2PI); // [1]
-        let new_logp = quad - norm; // [n]
-        let logratio = new_logp - old_logp; // [n]
-        let ratio = logratio.clone().exp(); // [n]
-        let pg1 = ratio.clone() * adv.clone().neg(); // [n]
-        let pg2 = ratio.clone().clamp(1.0 - clip, 1.0 + clip) * adv.neg(); // [n]
-        let pg_loss = pg1.max_pair(pg2).mean(); // [1]
-        let v = self.mlp(&l.value, obs).reshape([n]); // [n]
-        let v_loss = (v - ret).square().mean(); // [1]
-        let loss = pg_loss.clone() + v_loss.clone().mul_scalar(vf_coef); // [1]
-
-        let logratio = logratio.inner(); // [n]
-        let ratio = ratio.inner(); // [n]
-        let approx_kl = (ratio.clone().sub_scalar(1.0) - logratio).mean(); // [1]
-        let clipfrac = ratio.sub_scalar(1.0).abs().greater_elem(clip).float().mean(); // [1]
-        let stats = Tensor::cat(vec![pg_loss.inner(), v_loss.inner(), approx_kl, clipfrac], 0); // [4]
-        (loss, stats)
-    }
 }
 
 /// Minibatches of at least this many rows run the policy and value halves of the fused step
@@ -620,6 +418,41 @@ impl Ppo {
         self.load_block(self.layout.policy_len(), w);
         Ok(())
     }
+
+    /// The state to checkpoint.
+    pub fn state(&self) -> PpoState {
+        let params = self.model.params.val().into_data().try_into_vec::<f32>().expect("parameters should be f32");
+        let optimizer = self.optim.into_bytes().map(|b| b.to_vec()).unwrap_or_default();
+        PpoState {
+            policy: self.policy_flat(),
+            params,
+            param_id: self.model.params.id.val(),
+            optimizer,
+            rng_seed: self.rng.get_seed(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos().to_string(),
+        }
+    }
+
+    /// Restores a checkpointed state into a learner built with the same config.
+    pub fn restore(&mut self, s: &PpoState) -> Result<(), String> {
+        if s.params.len() != self.layout.len {
+            return Err(format!("checkpoint has {} parameters, this learner {}", s.params.len(), self.layout.len));
+        }
+        let t = Tensor::from_data(TensorData::new(s.params.clone(), [s.params.len()]), &self.device);
+        self.model = ActorCritic { params: Param::initialized(ParamId::from(s.param_id), t.require_grad()) };
+        self.optim = self
+            .optim
+            .clone()
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(s.optimizer.clone()))
+            .map_err(|e| format!("optimiser state: {e:?}"))?;
+        let pos: u128 = s.rng_word_pos.parse().map_err(|e| format!("rng position {:?}: {e}", s.rng_word_pos))?;
+        let mut rng = ChaCha8Rng::from_seed(s.rng_seed);
+        rng.set_stream(s.rng_stream);
+        rng.set_word_pos(pos);
+        self.rng = rng;
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -627,12 +460,12 @@ mod tests {
     use super::*;
     use common::policy::{FlatPolicy, MAX_ACT};
 
-    fn cfg(obs_dim: usize, act_dim: usize, m: usize, seed: u64) -> PpoConfig {
+    pub(super) fn cfg(obs_dim: usize, act_dim: usize, m: usize, seed: u64) -> PpoConfig {
         PpoConfig::paper(obs_dim, act_dim, m, seed)
     }
 
     /// Deterministic pseudo-random floats in [-1, 1).
-    fn noise(n: usize, seed: u64) -> Vec<f32> {
+    pub(super) fn noise(n: usize, seed: u64) -> Vec<f32> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
     }
@@ -696,145 +529,6 @@ mod tests {
                 let d = (means[i * 2 + j] - m[j]).abs();
                 assert!(d < 1e-5, "row {i} dim {j}: {} vs {}", means[i * 2 + j], m[j]);
             }
-        }
-    }
-
-    #[test]
-    fn loss_terms_match_hand_computation() {
-        // Row 0: logratio ln 1.5 → ratio 1.5, adv 1: max(-1.5, -1.2) = -1.2, clipped.
-        // Row 1: ratio 1, adv -2: max(2, 2) = 2.
-        // Row 2: ratio 0.5, adv -1: max(0.5, 0.8) = 0.8, clipped.
-        // pg = (-1.2 + 2 + 0.8) / 3 = 1.6 / 3.
-        // kl = ((0.5 - ln 1.5) + 0 + (-0.5 + ln 2)) / 3 = (ln 2 - ln 1.5) / 3 = ln(4/3) / 3.
-        // v = ((1-0)² + (0-2)² + (3-3)²) / 3 = 5 / 3. clipfrac = 2/3.
-        let new = [1.5f32.ln(), 0.3, 0.5f32.ln() + 0.7];
-        let old = [0.0, 0.3, 0.7];
-        let t = ppo_loss_terms(&new, &old, &[1.0, -2.0, -1.0], &[1.0, 0.0, 3.0], &[0.0, 2.0, 3.0], 0.2);
-        assert!((t.policy_loss - 1.6 / 3.0).abs() < 1e-6, "{t:?}");
-        assert!((t.value_loss - 5.0 / 3.0).abs() < 1e-6, "{t:?}");
-        assert!((t.approx_kl - (4.0f32 / 3.0).ln() / 3.0).abs() < 1e-6, "{t:?}");
-        assert!((t.clipfrac - 2.0 / 3.0).abs() < 1e-6, "{t:?}");
-    }
-
-    #[test]
-    fn burn_loss_matches_reference() {
-        let (o, a, n) = (5, 2, 6);
-        let mut ppo = Ppo::new(cfg(o, a, 1, 5));
-        let mut w = noise(ppo.policy_shape().flat_len(), 21).iter().map(|x| x * 0.4).collect::<Vec<_>>();
-        let l = ppo.policy_shape().layout();
-        w[l.log_std] = -0.3;
-        w[l.log_std + 1] = 0.2;
-        ppo.load_policy_flat(&w).expect("length matches");
-        let obs = noise(n * o, 22);
-        let act = noise(n * a, 23);
-        // Behaviour log-probs off-policy enough that some ratios clip.
-        let old: Vec<f32> = noise(n, 24).iter().map(|x| x * 0.5 - 2.0).collect();
-        let adv = normalize_advantages(&noise(n, 25));
-        let ret = noise(n, 26);
-
-        let new = FlatPolicy::new(ppo.policy_shape(), w.clone()).expect("shape matches").log_probs(&obs, &act);
-        let values = ppo.values(&obs);
-        let r = ppo_loss_terms(&new, &old, &adv, &values, &ret, 0.2);
-        assert!(r.clipfrac > 0.0 && r.clipfrac < 1.0, "test should exercise both branches: {r:?}");
-
-        let d = &ppo.plain;
-        let mb = Minibatch {
-            obs: Tensor::from_data(TensorData::new(obs.clone(), [n, o]), d),
-            act: Tensor::from_data(TensorData::new(act.clone(), [n, a]), d),
-            old_logp: Tensor::from_data(TensorData::new(old.clone(), [n]), d),
-            adv: Tensor::from_data(TensorData::new(adv.clone(), [n]), d),
-            ret: Tensor::from_data(TensorData::new(ret.clone(), [n]), d),
-        };
-        let (loss, stats) = ppo.model.loss(&ppo.layout, mb, 0.2, 1.0);
-        let loss = loss.into_data().try_into_vec::<f32>().expect("f32")[0];
-        let s = stats.into_data().try_into_vec::<f32>().expect("f32");
-        let close = |x: f32, y: f32| (x - y).abs() < 1e-5 * (1.0 + y.abs());
-        assert!(close(s[0], r.policy_loss), "pg {} vs {}", s[0], r.policy_loss);
-        assert!(close(s[1], r.value_loss), "v {} vs {}", s[1], r.value_loss);
-        assert!(close(s[2], r.approx_kl), "kl {} vs {}", s[2], r.approx_kl);
-        assert!(close(s[3], r.clipfrac), "clipfrac {} vs {}", s[3], r.clipfrac);
-        assert!(close(loss, r.policy_loss + r.value_loss), "loss {loss}");
-
-        // The fused step (what `update` runs) gives the same terms.
-        let rows = fused::MinibatchRows { obs: &obs, act: &act, old_logp: &old, adv: &adv, ret: &ret };
-        let mut grad = vec![0f32; ppo.layout.len];
-        let f = fused::loss_and_grad(
-            &ppo.layout,
-            &ppo.host_params(),
-            rows,
-            0.2,
-            1.0,
-            &mut grad,
-            &mut fused::Workspace::default(),
-            false,
-        );
-        assert!(close(f[0], r.policy_loss), "fused pg {} vs {}", f[0], r.policy_loss);
-        assert!(close(f[1], r.value_loss), "fused v {} vs {}", f[1], r.value_loss);
-        assert!(close(f[2], r.approx_kl), "fused kl {} vs {}", f[2], r.approx_kl);
-        assert!(close(f[3], r.clipfrac), "fused clipfrac {} vs {}", f[3], r.clipfrac);
-    }
-
-    /// The fused gradient equals burn autodiff's gradient of the reference graph, for every
-    /// parameter of both nets, serial and two-threaded, with some ratios clipped.
-    #[test]
-    fn fused_gradient_matches_burn_autodiff() {
-        let (o, a, n) = (7, 3, 37);
-        let mut ppo = Ppo::new(cfg(o, a, 1, 6));
-        let p: Vec<f32> = noise(ppo.layout.len, 31).iter().map(|x| x * 0.4).collect();
-        let pl = ppo.layout.policy_len();
-        ppo.load_policy_flat(&p[..pl]).expect("length matches");
-        ppo.load_value_flat(&p[pl..]).expect("length matches");
-        let obs = noise(n * o, 32);
-        let act = noise(n * a, 33);
-        let old: Vec<f32> = noise(n, 34).iter().map(|x| x * 0.5 - 3.5).collect();
-        let adv = normalize_advantages(&noise(n, 35));
-        let ret = noise(n, 36);
-        let (clip, vf) = (0.2, 0.7);
-
-        let d = &ppo.plain;
-        let mb = Minibatch {
-            obs: Tensor::from_data(TensorData::new(obs.clone(), [n, o]), d),
-            act: Tensor::from_data(TensorData::new(act.clone(), [n, a]), d),
-            old_logp: Tensor::from_data(TensorData::new(old.clone(), [n]), d),
-            adv: Tensor::from_data(TensorData::new(adv.clone(), [n]), d),
-            ret: Tensor::from_data(TensorData::new(ret.clone(), [n]), d),
-        };
-        let (loss, stats) = ppo.model.loss(&ppo.layout, mb, clip, vf);
-        let s = stats.into_data().try_into_vec::<f32>().expect("f32");
-        assert!(s[3] > 0.05 && s[3] < 0.95, "test should exercise both branches: {s:?}");
-        let mut grads = loss.backward();
-        let reference = ppo.model.params.val().grad_remove(&mut grads).expect("params have a gradient");
-        let reference = reference.into_data().try_into_vec::<f32>().expect("f32");
-
-        let rows = fused::MinibatchRows { obs: &obs, act: &act, old_logp: &old, adv: &adv, ret: &ret };
-        for parallel in [false, true] {
-            let mut grad = vec![f32::NAN; ppo.layout.len];
-            let f = fused::loss_and_grad(
-                &ppo.layout,
-                &ppo.host_params(),
-                rows,
-                clip,
-                vf,
-                &mut grad,
-                &mut fused::Workspace::default(),
-                parallel,
-            );
-            for k in 0..4 {
-                assert!((f[k] - s[k]).abs() < 1e-5 * (1.0 + s[k].abs()), "stat {k}: {} vs {}", f[k], s[k]);
-            }
-            let scale = reference.iter().fold(0f32, |m, g| m.max(g.abs()));
-            for (i, (g, r)) in grad.iter().zip(&reference).enumerate() {
-                assert!((g - r).abs() <= 1e-4 * scale, "param {i}: fused {g} vs autodiff {r} (max |g| {scale})");
-            }
-        }
-    }
-
-    #[test]
-    fn advantage_normalisation_is_unbiased() {
-        let n = normalize_advantages(&[1.0, 2.0, 3.0]);
-        // mean 2, unbiased std 1.
-        for (x, y) in n.iter().zip([-1.0, 0.0, 1.0]) {
-            assert!((x - y).abs() < 1e-6);
         }
     }
 
