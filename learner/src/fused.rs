@@ -15,7 +15,7 @@
 //! Weights are `[d_in, d_out]` row-major like burn's `Linear`.
 
 use common::kernel::{self, col_sums, tanh_backward, tanh_in_place};
-use common::policy::HIDDEN;
+use common::policy::{HIDDEN, PolicyShape};
 
 /// Hidden width (both layers of both nets are [`HIDDEN`] = [64, 64]).
 const H: usize = HIDDEN[0];
@@ -44,14 +44,23 @@ pub(crate) struct MlpAt {
 }
 
 impl MlpAt {
+    /// The MLP `d_in → 64 → 64 → d_out` whose first float is at `start`: the blocks
+    /// `w1 b1 w2 b2 w3 b3` of [`common::policy`]'s flat layout (the one copy of those
+    /// offsets), ending where that layout's `log_std` would start. The value net is laid out
+    /// as a policy with one output and no log σ.
     const fn new(start: usize, d_in: usize, d_out: usize) -> Self {
-        let w1 = start;
-        let b1 = w1 + d_in * H;
-        let w2 = b1 + H;
-        let b2 = w2 + H * H;
-        let w3 = b2 + H;
-        let b3 = w3 + H * d_out;
-        Self { d_in, d_out, w1, b1, w2, b2, w3, b3, end: b3 + d_out }
+        let l = PolicyShape { obs_dim: d_in, act_dim: d_out }.layout();
+        Self {
+            d_in,
+            d_out,
+            w1: start + l.w1,
+            b1: start + l.b1,
+            w2: start + l.w2,
+            b2: start + l.b2,
+            w3: start + l.w3,
+            b3: start + l.b3,
+            end: start + l.log_std,
+        }
     }
 
     /// The same MLP with offsets relative to `base` (for a sub-slice starting there).
@@ -375,6 +384,13 @@ mod tests {
         assert_eq!(
             [p.w1, p.b1, p.w2, p.b2, p.w3, p.b3, l.log_std, l.policy_len()],
             [c.w1, c.b1, c.w2, c.b2, c.w3, c.b3, c.log_std, c.len]
+        );
+        // The value net follows the policy: w1 [11, 64], b1, w2 [64, 64], b2, w3 [64, 1], b3.
+        let (v, at) = (l.value, c.len);
+        let (w2, w3) = (at + 11 * 64 + 64, at + 11 * 64 + 64 + 64 * 64 + 64);
+        assert_eq!(
+            [v.w1, v.b1, v.w2, v.b2, v.w3, v.b3, v.end, l.len],
+            [at, at + 11 * 64, w2, w2 + 64 * 64, w3, w3 + 64, w3 + 65, w3 + 65]
         );
     }
 }
