@@ -50,3 +50,65 @@ fn no_new_import_cycle_or_long_function_and_the_known_list_only_shrinks() {
         gone.iter().map(|s| format!("  {s}")).collect::<Vec<_>>().join("\n")
     );
 }
+
+/// The source files and every folder above them, relative to the workspace root: each
+/// `.rs` file under the member folders (`actor/fuzz/` included), outside build output.
+fn tree_entries() -> BTreeSet<String> {
+    fn walk(dir: &Path, root: &Path, out: &mut BTreeSet<String>) {
+        let Ok(rd) = std::fs::read_dir(dir) else { return };
+        for e in rd.flatten() {
+            let p = e.path();
+            let name = e.file_name().to_string_lossy().into_owned();
+            if p.is_dir() {
+                if name != "target" && !name.starts_with('.') {
+                    walk(&p, root, out);
+                }
+            } else if name.ends_with(".rs") {
+                let rel = p.strip_prefix(root).expect("under the root").to_string_lossy().into_owned();
+                // The file and every folder above it, up to its crate's.
+                for (i, _) in rel.match_indices('/') {
+                    out.insert(format!("{}/", &rel[..i]));
+                }
+                out.insert(rel);
+            }
+        }
+    }
+    let mut out = BTreeSet::new();
+    for m in MEMBERS {
+        walk(&workspace().join(m), workspace(), &mut out);
+    }
+    out
+}
+
+/// The paths the `## Every file and folder` section of ARCHITECTURE.md gives a line:
+/// `- \`path\` — what it holds`.
+fn architecture_index(text: &str) -> Vec<String> {
+    let mut v = Vec::new();
+    let mut inside = false;
+    for line in text.lines() {
+        if line.starts_with("## ") {
+            inside = line.trim() == "## Every file and folder";
+            continue;
+        }
+        if let Some(rest) = line.strip_prefix("- `").filter(|_| inside)
+            && let Some((path, tail)) = rest.split_once('`')
+        {
+            assert!(tail.starts_with(" — ") && tail.len() > 5, "ARCHITECTURE.md: `{path}` needs a line saying what it holds");
+            v.push(path.to_owned());
+        }
+    }
+    v
+}
+
+#[test]
+fn architecture_md_names_every_source_file_and_folder_once() {
+    let text = std::fs::read_to_string(workspace().join("ARCHITECTURE.md")).expect("ARCHITECTURE.md");
+    let listed = architecture_index(&text);
+    let unique: BTreeSet<String> = listed.iter().cloned().collect();
+    assert_eq!(unique.len(), listed.len(), "ARCHITECTURE.md names a path twice in its index");
+    let tree = tree_entries();
+    let missing: Vec<&String> = tree.difference(&unique).collect();
+    let stale: Vec<&String> = unique.difference(&tree).collect();
+    assert!(missing.is_empty(), "ARCHITECTURE.md's \"Every file and folder\" lacks: {missing:?}");
+    assert!(stale.is_empty(), "ARCHITECTURE.md's \"Every file and folder\" names what is not there: {stale:?}");
+}

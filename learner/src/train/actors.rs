@@ -97,7 +97,7 @@ impl Actors {
                 let backoff =
                     Duration::from_millis(200u64 << slot.failures.min(5).saturating_sub(1)).min(Duration::from_secs(5));
                 slot.restart_at = Some(Instant::now() + backoff);
-                tracing::warn!("actor {i} exited ({status}); restarting in {backoff:?}");
+                tracing::warn!(target: "learner::train", "actor {i} exited ({status}); restarting in {backoff:?}");
                 if self.restarts >= self.max_restarts {
                     return Err(TrainError::ActorExited {
                         actor: i,
