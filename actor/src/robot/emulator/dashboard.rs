@@ -6,7 +6,8 @@ use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::sync::Arc;
 
-use super::{ROBOT_IDLE, ROBOT_POWER_OFF, ROBOT_RUNNING, Request, RunState, Shared, World, lock};
+use super::config::Series;
+use super::state::{ROBOT_IDLE, ROBOT_POWER_OFF, ROBOT_RUNNING, Request, RunState, Shared, World, lock};
 use crate::robot::client::{SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP};
 use crate::robot::urscript;
 
@@ -47,135 +48,178 @@ fn state_name(w: &World) -> String {
     format!("{state} {}", name.unwrap_or_else(|| "<unnamed>".into()))
 }
 
+/// A command's reply, and what it does to the emulator (`None`: close the connection
+/// after `Disconnected`).
+type Handler = fn(&Shared, &mut World) -> Option<String>;
+
+/// The commands a controller understands as a whole line (lower case), with the
+/// controllers that have them; those that take an argument are [`with_argument`].
+const COMMANDS: &[(&str, Series, Handler)] = &[
+    ("polyscopeversion", Series::Both, |sh, _| {
+        let (major, minor, bugfix, build) = sh.cfg.version();
+        Some(format!("URSoftware {major}.{minor}.{bugfix}.{build} (Nov 02 2023)"))
+    }),
+    ("version", Series::ESeries, |sh, _| {
+        let (major, minor, bugfix, build) = sh.cfg.version();
+        Some(format!("Version {major}.{minor}.{bugfix}.{build}"))
+    }),
+    ("is in remote control", Series::ESeries, |_, _| Some("true".into())),
+    // Since 3.12 on a CB3, 5.6 on an e-Series.
+    ("get serial number", Series::Both, |_, _| Some(SERIAL.into())),
+    ("get robot model", Series::Both, |_, _| Some("UR5".into())),
+    ("power on", Series::Both, power_on),
+    ("power off", Series::Both, power_off),
+    ("brake release", Series::Both, brake_release),
+    ("play", Series::Both, play),
+    ("pause", Series::Both, pause),
+    ("stop", Series::Both, stop),
+    ("running", Series::Both, |_, w| Some(format!("Program running: {}", w.run_state == RunState::Playing))),
+    ("programstate", Series::Both, |_, w| Some(state_name(w))),
+    ("get loaded program", Series::Both, |_, w| {
+        Some(match &w.loaded {
+            Some((name, _)) => format!("Loaded program: {name}"),
+            None => "No program loaded".into(),
+        })
+    }),
+    ("isprogramsaved", Series::Both, |_, w| {
+        Some(format!("true {}", w.loaded.as_ref().map_or("<unnamed>", |(n, _)| n.as_str())))
+    }),
+    ("unlock protective stop", Series::Both, unlock_protective_stop),
+    ("safetymode", Series::Both, |_, w| Some(format!("Safetymode: {}", safety_name(w.safety_mode)))),
+    ("safetystatus", Series::Both, |_, w| Some(format!("Safetystatus: {}", safety_name(w.safety_mode)))),
+    ("robotmode", Series::Both, |_, w| Some(format!("Robotmode: {}", robot_mode_name(w.robot_mode)))),
+    ("close safety popup", Series::Both, |_, _| Some("closing safety popup".into())),
+    ("close popup", Series::Both, |_, _| Some("closing popup".into())),
+    ("restart safety", Series::Both, restart_safety),
+    ("shutdown", Series::Both, |_, _| Some("Shutting down".into())),
+    // e-Series only (a CB3 does not understand it).
+    ("clear operational mode", Series::ESeries, |_, _| {
+        Some("No longer controlling the operational mode. Current operational mode: 'AUTOMATIC'.".into())
+    }),
+    // Since 3.13 on a CB3, 5.8 on an e-Series.
+    ("savelog", Series::Both, |_, _| Some("Log saved to disk".into())),
+    ("get operational mode", Series::ESeries, |_, _| Some("NONE".into())),
+    ("emulator stats", Series::Both, |_, w| Some(serde_json::to_string(&w.stats).unwrap_or_default())),
+    ("quit", Series::Both, |_, _| None),
+];
+
 /// The reply to one command line (`None`: close the connection after `Disconnected`).
 fn reply(sh: &Shared, line: &str) -> Option<String> {
     let raw = line.trim();
     let cmd = raw.to_lowercase();
-    let e_series = sh.cfg.e_series();
-    let (major, minor, bugfix, build) = sh.cfg.version();
     let mut w = lock(sh);
-    let not_understood = || format!("could not understand: '{raw}'");
-    Some(match cmd.as_str() {
-        "polyscopeversion" => format!("URSoftware {major}.{minor}.{bugfix}.{build} (Nov 02 2023)"),
-        "version" if e_series => format!("Version {major}.{minor}.{bugfix}.{build}"),
-        "is in remote control" if e_series => "true".into(),
-        // Since 3.12 on a CB3, 5.6 on an e-Series.
-        "get serial number" => SERIAL.into(),
-        "get robot model" => "UR5".into(),
-        "power on" => {
-            if w.robot_mode == ROBOT_POWER_OFF {
-                w.robot_mode = ROBOT_IDLE;
-                w.log_line("robot powered on".into());
-            }
-            "Powering on".into()
+    match COMMANDS.iter().find(|(name, series, _)| *name == cmd && series.on(&sh.cfg)) {
+        Some((_, _, handler)) => handler(sh, &mut w),
+        None => Some(with_argument(sh, &mut w, raw, &cmd)),
+    }
+}
+
+/// The reply to a command with an argument (`load NAME`, `popup TEXT`, …), or that it is
+/// not understood.
+fn with_argument(sh: &Shared, w: &mut World, raw: &str, cmd: &str) -> String {
+    if let Some(rest) = cmd.strip_prefix("load ") {
+        let name = raw[raw.len() - rest.len()..].trim().to_owned();
+        load(sh, w, &name)
+    } else if cmd.starts_with("popup ") {
+        w.log_line(format!("popup: {}", &raw[6..]));
+        "showing popup".into()
+    } else if cmd.starts_with("addtolog ") {
+        w.log_line(format!("log: {}", &raw[9..]));
+        "Added log message".into()
+    } else if cmd.starts_with("setuserrole ") && !sh.cfg.e_series() {
+        format!("Setting user role: {}", &raw[12..])
+    } else {
+        format!("could not understand: '{raw}'")
+    }
+}
+
+fn power_on(_: &Shared, w: &mut World) -> Option<String> {
+    if w.robot_mode == ROBOT_POWER_OFF {
+        w.robot_mode = ROBOT_IDLE;
+        w.log_line("robot powered on".into());
+    }
+    Some("Powering on".into())
+}
+
+fn power_off(_: &Shared, w: &mut World) -> Option<String> {
+    w.robot_mode = ROBOT_POWER_OFF;
+    w.requests.push(Request::Stop("power off"));
+    w.run_state = RunState::Stopped;
+    Some("Powering off".into())
+}
+
+fn brake_release(_: &Shared, w: &mut World) -> Option<String> {
+    if w.robot_mode != ROBOT_POWER_OFF {
+        w.robot_mode = ROBOT_RUNNING;
+    }
+    Some("Brake releasing".into())
+}
+
+/// `play`: resumes a paused program, or starts the loaded one.
+fn play(_: &Shared, w: &mut World) -> Option<String> {
+    Some(match (w.run_state, w.loaded.clone()) {
+        _ if w.robot_mode != ROBOT_RUNNING || w.safety_mode != SAFETY_NORMAL => "Failed to execute: play".into(),
+        (RunState::Paused, _) => {
+            w.requests.push(Request::Resume);
+            "Starting program".into()
         }
-        "power off" => {
-            w.robot_mode = ROBOT_POWER_OFF;
-            w.requests.push(Request::Stop("power off"));
-            w.run_state = RunState::Stopped;
-            "Powering off".into()
-        }
-        "brake release" => {
-            if w.robot_mode != ROBOT_POWER_OFF {
-                w.robot_mode = ROBOT_RUNNING;
-            }
-            "Brake releasing".into()
-        }
-        "play" => match (w.run_state, w.loaded.clone()) {
-            _ if w.robot_mode != ROBOT_RUNNING || w.safety_mode != SAFETY_NORMAL => "Failed to execute: play".into(),
-            (RunState::Paused, _) => {
-                w.requests.push(Request::Resume);
+        (_, Some((name, text))) => match urscript::parse(&text) {
+            Ok(p) => {
+                w.requests.push(Request::Start {
+                    program: p,
+                    source: format!("the dashboard ({name})"),
+                    secondary: false,
+                });
                 "Starting program".into()
             }
-            (_, Some((name, text))) => match urscript::parse(&text) {
-                Ok(p) => {
-                    w.requests.push(Request::Start {
-                        program: p,
-                        source: format!("the dashboard ({name})"),
-                        secondary: false,
-                    });
-                    "Starting program".into()
-                }
-                Err(e) => {
-                    w.log_line(format!("program {name} not started: syntax error at {e}"));
-                    "Failed to execute: play".into()
-                }
-            },
-            _ => "Failed to execute: play".into(),
-        },
-        "pause" => {
-            if w.run_state == RunState::Playing {
-                w.requests.push(Request::Pause);
-                "Pausing program".into()
-            } else {
-                "Failed to execute: pause".into()
-            }
-        }
-        "stop" => {
-            if w.run_state == RunState::Stopped {
-                "Failed to execute: stop".into()
-            } else {
-                w.requests.push(Request::Stop("stopped from the dashboard"));
-                "Stopped".into()
-            }
-        }
-        "running" => format!("Program running: {}", w.run_state == RunState::Playing),
-        "programstate" => state_name(&w),
-        "get loaded program" => match &w.loaded {
-            Some((name, _)) => format!("Loaded program: {name}"),
-            None => "No program loaded".into(),
-        },
-        "isprogramsaved" => format!("true {}", w.loaded.as_ref().map_or("<unnamed>", |(n, _)| n.as_str())),
-        "unlock protective stop" => match w.pstop_at {
-            Some(at) if at.elapsed() < sh.cfg.unlock_delay => format!(
-                "Cannot unlock protective stop until {}s after occurrence. Always inspect cause of protective stop \
-                 before unlocking",
-                sh.cfg.unlock_delay.as_secs_f64()
-            ),
-            _ => {
-                w.safety_mode = SAFETY_NORMAL;
-                w.pstop_at = None;
-                "Protective stop releasing".into()
+            Err(e) => {
+                w.log_line(format!("program {name} not started: syntax error at {e}"));
+                "Failed to execute: play".into()
             }
         },
-        "safetymode" => format!("Safetymode: {}", safety_name(w.safety_mode)),
-        "safetystatus" => format!("Safetystatus: {}", safety_name(w.safety_mode)),
-        "robotmode" => format!("Robotmode: {}", robot_mode_name(w.robot_mode)),
-        "close safety popup" => "closing safety popup".into(),
-        "close popup" => "closing popup".into(),
-        "restart safety" => {
+        _ => "Failed to execute: play".into(),
+    })
+}
+
+fn pause(_: &Shared, w: &mut World) -> Option<String> {
+    Some(if w.run_state == RunState::Playing {
+        w.requests.push(Request::Pause);
+        "Pausing program".into()
+    } else {
+        "Failed to execute: pause".into()
+    })
+}
+
+fn stop(_: &Shared, w: &mut World) -> Option<String> {
+    Some(if w.run_state == RunState::Stopped {
+        "Failed to execute: stop".into()
+    } else {
+        w.requests.push(Request::Stop("stopped from the dashboard"));
+        "Stopped".into()
+    })
+}
+
+/// `unlock protective stop`: refused until `unlock_delay` after the stop.
+fn unlock_protective_stop(sh: &Shared, w: &mut World) -> Option<String> {
+    Some(match w.pstop_at {
+        Some(at) if at.elapsed() < sh.cfg.unlock_delay => format!(
+            "Cannot unlock protective stop until {}s after occurrence. Always inspect cause of protective stop \
+             before unlocking",
+            sh.cfg.unlock_delay.as_secs_f64()
+        ),
+        _ => {
             w.safety_mode = SAFETY_NORMAL;
             w.pstop_at = None;
-            w.robot_mode = ROBOT_POWER_OFF;
-            "Restarting safety".into()
-        }
-        "shutdown" => "Shutting down".into(),
-        // e-Series only (a CB3 does not understand it).
-        "clear operational mode" if e_series => {
-            "No longer controlling the operational mode. Current operational mode: 'AUTOMATIC'.".into()
-        }
-        // Since 3.13 on a CB3, 5.8 on an e-Series.
-        "savelog" => "Log saved to disk".into(),
-        "get operational mode" if e_series => "NONE".into(),
-        "emulator stats" => serde_json::to_string(&w.stats).unwrap_or_default(),
-        "quit" => return None,
-        _ => {
-            if let Some(rest) = cmd.strip_prefix("load ") {
-                let name = raw[raw.len() - rest.len()..].trim().to_owned();
-                load(sh, &mut w, &name)
-            } else if cmd.starts_with("popup ") {
-                w.log_line(format!("popup: {}", &raw[6..]));
-                "showing popup".into()
-            } else if cmd.starts_with("addtolog ") {
-                w.log_line(format!("log: {}", &raw[9..]));
-                "Added log message".into()
-            } else if cmd.starts_with("setuserrole ") && !e_series {
-                format!("Setting user role: {}", &raw[12..])
-            } else {
-                not_understood()
-            }
+            "Protective stop releasing".into()
         }
     })
+}
+
+fn restart_safety(_: &Shared, w: &mut World) -> Option<String> {
+    w.safety_mode = SAFETY_NORMAL;
+    w.pstop_at = None;
+    w.robot_mode = ROBOT_POWER_OFF;
+    Some("Restarting safety".into())
 }
 
 /// `load NAME`: a URScript program from the programs folder.

@@ -10,108 +10,43 @@
 //! it must be unlocked on the dashboard (not before `unlock_delay`) and the program sent
 //! again. `docs/robot.md` lists what is modelled and what is not.
 //!
+//! - [`config`]: what to emulate and where ([`EmulatorConfig`]), and the protective-stop
+//!   check its margins define.
+//! - [`state`]: the controller's state behind one lock, shared by the controller thread
+//!   and every session.
+//! - [`motion`]: the motion model (commands in force, profiles); [`motion_tick`]: one
+//!   control tick of it.
 //! - [`rtde`]: the RTDE server and its variables.
 //! - [`dashboard`]: the dashboard server's commands and replies.
 //! - [`script_port`]: the URScript ports and the [`Robot`](super::urscript::Robot) the
 //!   interpreter drives.
 
+mod config;
 mod dashboard;
 pub mod motion;
+mod motion_tick;
 mod rtde;
 mod script_port;
+mod state;
 
-use std::collections::HashMap;
 use std::net::{TcpListener, TcpStream};
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use super::client::{RUNTIME_PLAYING, SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP};
-use super::kinematics::{self, ACTUATED, Box3, Joints, Pose, Q_REF, SAFETY_BOX};
+use super::client::SAFETY_PROTECTIVE_STOP;
+use super::kinematics::{self, Joints};
 use super::realtime::Pacer;
 use super::urscript::{self, Motion, Outcome, Scheduler};
-use motion::{Active, END_DECELERATION, Tick, Trapezoid};
-
-/// `runtime_state`: stopped.
-pub const RUNTIME_STOPPED: u32 = 1;
-/// `runtime_state`: paused.
-pub const RUNTIME_PAUSED: u32 = 4;
-/// `robot_mode`: power off.
-pub const ROBOT_POWER_OFF: i32 = 3;
-/// `robot_mode`: idle (powered, brakes engaged).
-pub const ROBOT_IDLE: i32 = 5;
-/// `robot_mode`: running.
-pub const ROBOT_RUNNING: i32 = 7;
-/// Ticks of joint positions kept for `get_actual_joint_positions_history`.
-pub const HISTORY: usize = 1024;
-/// Registers per kind (int, double).
-pub const REGISTERS: usize = 48;
-
-/// What to emulate and where to serve it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct EmulatorConfig {
-    /// Address to bind.
-    pub host: String,
-    /// RTDE port (0 picks a free one).
-    pub rtde_port: u16,
-    /// Primary URScript port (the controller's 30001).
-    pub primary_port: u16,
-    /// Secondary URScript port (30002).
-    pub script_port: u16,
-    /// Real-time URScript port (30003).
-    pub realtime_port: u16,
-    /// Dashboard port.
-    pub dashboard_port: u16,
-    /// Controller rate: 125 (CB3) or 500 (e-Series) Hz.
-    pub rate_hz: u32,
-    /// The task's safety box: excursions outside it are measured.
-    pub task_box: Box3,
-    /// Protective stop when the end-effector is this far outside `task_box` (m).
-    pub box_margin: f64,
-    /// Protective stop when an actuated joint passes its limit by this much (rad).
-    pub joint_margin: f64,
-    /// A protective stop cannot be unlocked sooner.
-    pub unlock_delay: Duration,
-    /// Starting pose.
-    pub q0: Joints,
-    /// Folder the dashboard's `load` reads URScript programs from (none: `load` finds nothing).
-    pub programs_dir: Option<PathBuf>,
-}
-
-impl Default for EmulatorConfig {
-    fn default() -> Self {
-        EmulatorConfig {
-            host: "127.0.0.1".into(),
-            rtde_port: 30004,
-            primary_port: 30001,
-            script_port: 30002,
-            realtime_port: 30003,
-            dashboard_port: 29999,
-            rate_hz: 125,
-            // The controller's own safety planes sit outside the task's box: the task's
-            // safety layer keeps the arm inside, the controller catches what it misses.
-            task_box: SAFETY_BOX,
-            box_margin: 0.05,
-            joint_margin: 0.05,
-            unlock_delay: Duration::from_secs(5),
-            q0: Q_REF,
-            programs_dir: None,
-        }
-    }
-}
-
-impl EmulatorConfig {
-    /// Whether this is an e-Series (500 Hz) rather than a CB3.
-    pub fn e_series(&self) -> bool {
-        self.rate_hz == 500
-    }
-
-    /// The controller software version: `(major, minor, bugfix, build)`.
-    pub fn version(&self) -> (u32, u32, u32, u32) {
-        if self.e_series() { (5, 11, 6, 108249) } else { (3, 15, 7, 106331) }
-    }
-}
+pub use config::EmulatorConfig;
+use config::safety_violation;
+use motion::Active;
+use motion::END_DECELERATION;
+use motion_tick::Tick;
+pub use state::{
+    HISTORY, REGISTERS, ROBOT_IDLE, ROBOT_POWER_OFF, ROBOT_RUNNING, RUNTIME_PAUSED, RUNTIME_STOPPED, Stats,
+};
+use state::{Request, RunState, Shared, World, lock};
 
 /// Why the emulator could not start.
 #[derive(Debug, thiserror::Error)]
@@ -139,252 +74,6 @@ pub enum EmulatorError {
     /// A thread could not be started.
     #[error("cannot start emulator thread: {0}")]
     Spawn(std::io::Error),
-}
-
-/// Counters the dashboard's `emulator stats` reports (JSON).
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct Stats {
-    /// Controller ticks.
-    pub ticks: u64,
-    /// Ticks that missed their deadline.
-    pub overruns: u64,
-    /// Protective stops.
-    pub protective_stops: u64,
-    /// Largest distance of the end-effector outside the task's safety box (m).
-    pub max_box_excursion_m: f64,
-    /// Programs started (sent to a URScript port, or played from the dashboard).
-    pub programs_started: u64,
-    /// Programs ended by a runtime error.
-    pub program_errors: u64,
-    /// Stops to rest that began after the RTDE inputs had been quiet for 50 ms or more
-    /// (a client's watchdog in the program at work).
-    pub watchdog_stops: u64,
-    /// Joint speed (max over joints, rad/s) at the last tick.
-    pub speed: f64,
-    /// Seconds since the last tick with any joint moving faster than 1e-3 rad/s.
-    pub still_s: f64,
-    /// Ticks with a `speedj`/`speedl` command in force.
-    pub speed_ticks: u64,
-    /// `movej`/`movel` motions finished.
-    pub moves_done: u64,
-    /// Controller time from the last change of an RTDE input to the arm at rest, for the
-    /// last of `watchdog_stops` (s).
-    pub watchdog_stop_s: f64,
-    /// Ticks whose interpreter cycle took longer than a control period (the programs'
-    /// threads stop themselves past a period; see `urscript::eval`).
-    pub interpreter_overruns: u64,
-}
-
-/// The program's state, as the dashboard and `runtime_state` report it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum RunState {
-    Stopped,
-    Playing,
-    Paused,
-}
-
-/// What the controller thread should do with the interpreter at its next tick.
-enum Request {
-    /// A program to run: in place of the running one, or beside it when `secondary`.
-    Start {
-        program: urscript::ast::Program,
-        source: String,
-        secondary: bool,
-    },
-    Stop(&'static str),
-    Pause,
-    Resume,
-}
-
-/// An RTDE watchdog set by `rtde_set_watchdog`.
-struct Watchdog {
-    variable: String,
-    min_hz: f64,
-    action: String,
-}
-
-/// Digital outputs and their RTDE masks.
-#[derive(Debug, Clone, Copy, Default)]
-struct Digital {
-    standard: u8,
-    configurable: u8,
-    tool: u8,
-}
-
-struct World {
-    time: f64,
-    q: Joints,
-    qd: Joints,
-    qdd: Joints,
-    target_q: Joints,
-    target_qd: Joints,
-    active: Active,
-    /// The TCP offset: the tool point in the flange's frame (`set_tcp`).
-    tcp: Pose,
-    /// The tool's commanded pose and velocity while `active` is a tool-space speed or stop.
-    tcp_cmd: Pose,
-    v_cmd: [f64; 6],
-    /// A motion that could not go on: its id and why (its program reports it).
-    motion_error: Option<(u64, String)>,
-    /// RTDE input packages received since the last cycle began.
-    pending_inputs: Vec<rtde::Pending>,
-    /// `protective_stop()` was called: the next tick stops.
-    pstop_requested: bool,
-    /// Actual joint positions of the last ticks, newest last.
-    history: std::collections::VecDeque<Joints>,
-    /// Id of `active` (ids count up).
-    motion_id: u64,
-    /// `active` is over (arrived, at rest, or expired).
-    motion_done: bool,
-    int_in: [i32; REGISTERS],
-    double_in: [f64; REGISTERS],
-    bits_in: u128,
-    int_out: [i32; REGISTERS],
-    double_out: [f64; REGISTERS],
-    bits_out: u128,
-    digital: Digital,
-    /// Last masks received per input name (`*_mask` variables).
-    masks: HashMap<&'static str, u32>,
-    speed_slider: f64,
-    analog_out: [f64; 2],
-    payload: (f64, [f64; 3]),
-    safety_mode: i32,
-    robot_mode: i32,
-    pstop_at: Option<Instant>,
-    run_state: RunState,
-    program_name: Option<String>,
-    /// The dashboard's loaded program (name, text).
-    loaded: Option<(String, String)>,
-    requests: Vec<Request>,
-    script_line: u32,
-    stats: Stats,
-    last_moving: Instant,
-    inputs_held: HashMap<String, usize>,
-    /// Controller time of the last change of any RTDE input value.
-    last_input_change: f64,
-    /// Controller time of the last write of each RTDE input (for the watchdogs).
-    input_written: HashMap<String, f64>,
-    watchdogs: Vec<Watchdog>,
-    /// A stop began while moving: when, and how long the inputs had been quiet then.
-    braking: Option<f64>,
-    /// Text lines of the controller's log the clients can read (textmsg, errors).
-    log: Vec<String>,
-}
-
-impl World {
-    fn new(cfg: &EmulatorConfig) -> World {
-        World {
-            time: 0.0,
-            q: cfg.q0,
-            qd: [0.0; 6],
-            qdd: [0.0; 6],
-            target_q: cfg.q0,
-            target_qd: [0.0; 6],
-            active: Active::Stop { acc: END_DECELERATION },
-            tcp: [0.0; 6],
-            tcp_cmd: kinematics::forward_pose(&cfg.q0),
-            v_cmd: [0.0; 6],
-            motion_error: None,
-            pending_inputs: Vec::new(),
-            pstop_requested: false,
-            history: std::collections::VecDeque::with_capacity(HISTORY),
-            motion_id: 0,
-            motion_done: true,
-            int_in: [0; REGISTERS],
-            double_in: [0.0; REGISTERS],
-            bits_in: 0,
-            int_out: [0; REGISTERS],
-            double_out: [0.0; REGISTERS],
-            bits_out: 0,
-            digital: Digital::default(),
-            masks: HashMap::new(),
-            speed_slider: 1.0,
-            analog_out: [0.0; 2],
-            payload: (0.0, [0.0; 3]),
-            safety_mode: SAFETY_NORMAL,
-            // The emulator starts powered on with its brakes released (a rehearsal needs
-            // no start-up ritual); `power off` and `power on` / `brake release` work.
-            robot_mode: ROBOT_RUNNING,
-            pstop_at: None,
-            run_state: RunState::Stopped,
-            program_name: None,
-            loaded: None,
-            requests: Vec::new(),
-            script_line: 0,
-            stats: Stats::default(),
-            last_moving: Instant::now(),
-            inputs_held: HashMap::new(),
-            last_input_change: 0.0,
-            input_written: HashMap::new(),
-            watchdogs: Vec::new(),
-            braking: None,
-            log: Vec::new(),
-        }
-    }
-
-    /// Starts motion `m`; returns its id.
-    fn command(&mut self, m: Motion, dt: f64) -> u64 {
-        self.motion_id += 1;
-        self.motion_done = false;
-        self.motion_error = None;
-        let was_cartesian = self.active.cartesian();
-        self.active = match m {
-            // `t` comes in whole control periods: the command holds that many ticks, so
-            // a loop of short commands (a jog) never lets the arm decelerate in between.
-            Motion::Speed { qd, acc, t } => Active::Speed { qd, acc, until: self.time + t.max(dt) },
-            Motion::SpeedL { xd, acc, acc_rot, t } => Active::SpeedL { xd, acc, acc_rot, until: self.time + t.max(dt) },
-            Motion::Stop { acc } => Active::Stop { acc },
-            Motion::StopL { acc, acc_rot } => Active::StopL { acc, acc_rot },
-            Motion::MoveJ { q, acc, vel, t } => {
-                let lead = q.iter().zip(self.q).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-                Active::Move { from: self.q, to: q, profile: Trapezoid::new(lead, vel, acc, t), elapsed: 0.0 }
-            }
-            Motion::MoveL { pose, acc, vel, t } => {
-                let from = kinematics::forward_pose_tcp(&self.q, &self.tcp);
-                let e = kinematics::pose_error(&from, &pose);
-                let (lin, rot) = (e.fixed_rows::<3>(0).norm(), e.fixed_rows::<3>(3).norm());
-                // The slower of the line and the rotation sets the pace; both follow it.
-                let (pl, pr) = (Trapezoid::new(lin, vel, acc, t), Trapezoid::new(rot, vel, acc, t));
-                let profile = if pl.total() >= pr.total() { pl } else { pr };
-                Active::MoveL { from, to: pose, profile, elapsed: 0.0 }
-            }
-            Motion::Servo { q, t } => Active::Servo { q, remaining: t.max(dt) },
-        };
-        if self.active.cartesian() && !was_cartesian {
-            self.tcp_cmd = kinematics::forward_pose_tcp(&self.q, &self.tcp);
-            self.v_cmd = kinematics::tcp_speed_tcp(&self.q, &self.qd, &self.tcp);
-        }
-        self.motion_id
-    }
-
-    fn log_line(&mut self, line: String) {
-        tracing::info!("{line}");
-        self.log.push(line);
-        if self.log.len() > 1000 {
-            self.log.drain(..500);
-        }
-    }
-
-    fn runtime_state(&self) -> u32 {
-        match self.run_state {
-            RunState::Playing => RUNTIME_PLAYING,
-            RunState::Paused => RUNTIME_PAUSED,
-            RunState::Stopped => RUNTIME_STOPPED,
-        }
-    }
-}
-
-struct Shared {
-    cfg: EmulatorConfig,
-    world: Mutex<World>,
-    tick: Condvar,
-    stop: AtomicBool,
-    next_client: AtomicUsize,
-}
-
-fn lock(s: &Shared) -> MutexGuard<'_, World> {
-    // A panicking connection thread must not take the emulator down with it.
-    s.world.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// A running emulator; dropping it stops every thread.
@@ -734,11 +423,11 @@ fn step(w: &mut World, cfg: &EmulatorConfig, dt: f64) {
     }
     let q_prev = w.q;
     let was_moving = qd_prev.iter().any(|v| v.abs() > 1e-3);
-    motion::expire(w);
+    motion_tick::expire(w);
     if matches!(w.active, Active::Stop { .. } | Active::StopL { .. }) && was_moving && w.braking.is_none() {
         w.braking = Some(w.time - w.last_input_change);
     }
-    match motion::advance(w, dt) {
+    match motion_tick::advance(w, dt) {
         Tick::Moving => {}
         Tick::Done => w.motion_done = true,
         Tick::Arrived => {
@@ -808,24 +497,6 @@ fn step(w: &mut World, cfg: &EmulatorConfig, dt: f64) {
         w.motion_id += 1;
         w.motion_done = true;
         w.stats.protective_stops += 1;
-    }
-}
-
-/// Why joint positions `q` would be a protective stop, if they would: the flange outside
-/// the task's box grown by its margin, or an actuated joint past its limit by its margin.
-/// The controller enforces this every tick, and `is_within_safety_limits` asks it.
-fn safety_violation(cfg: &EmulatorConfig, q: &Joints) -> Option<&'static str> {
-    let joint_out = ACTUATED.iter().any(|&j| {
-        let (lo, hi) = kinematics::joint_limits(j);
-        q[j] < lo - cfg.joint_margin || q[j] > hi + cfg.joint_margin
-    });
-    let range_out = q.iter().any(|x| x.is_nan() || x.abs() > 2.0 * std::f64::consts::PI);
-    if joint_out || range_out {
-        Some("joint limit")
-    } else if !cfg.task_box.grown(cfg.box_margin).contains(kinematics::forward(q)) {
-        Some("safety box")
-    } else {
-        None
     }
 }
 

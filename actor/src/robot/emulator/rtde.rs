@@ -10,170 +10,164 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use super::{REGISTERS, ROBOT_RUNNING, RunState, Shared, World, lock};
+use super::config::Series;
+use super::state::{Input, Pending, REGISTERS, ROBOT_IDLE, ROBOT_RUNNING, RunState, Shared, World, lock};
 use crate::robot::client::{SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP};
 use crate::robot::kinematics;
-use crate::robot::rtde::{self, FieldType, Recipe, Reply, Request, Slot, TextMessage, Value};
+use crate::robot::rtde::{self, Recipe, Reply, Request, Slot, TextMessage, Value};
 
 /// Most input recipes one connection may set up.
 const MAX_INPUT_RECIPES: usize = 255;
 
-/// The value of output variable `name`, or `None` when the controller has no such
-/// variable. Currents, voltages and temperatures are plausible constants (no motor model).
-pub(super) fn output_value(sh: &Shared, w: &World, name: &str) -> Option<Value> {
-    let reg = |prefix: &str| name.strip_prefix(prefix).and_then(|n| n.parse::<usize>().ok()).filter(|&n| n < REGISTERS);
-    let bit =
-        |prefix: &str| name.strip_prefix(prefix).and_then(|n| n.parse::<u32>().ok()).filter(|n| (64..128).contains(n));
-    let powered = w.robot_mode == ROBOT_RUNNING || w.robot_mode == super::ROBOT_IDLE;
-    let pstop = w.safety_mode == SAFETY_PROTECTIVE_STOP;
-    let e_series = sh.cfg.e_series();
-    Some(match name {
-        "timestamp" => Value::Double(w.time),
-        "target_q" => Value::Vector6d(w.target_q),
-        "target_qd" => Value::Vector6d(w.target_qd),
-        "target_qdd" => Value::Vector6d(w.qdd),
-        "target_current" | "actual_current" => Value::Vector6d(current(w)),
-        "target_moment" => Value::Vector6d([0.0; 6]),
-        "actual_q" => Value::Vector6d(w.q),
-        "actual_qd" => Value::Vector6d(w.qd),
-        "actual_qdd" if e_series => Value::Vector6d(w.qdd),
-        "actual_current_window" => Value::Vector6d([0.5; 6]),
-        "joint_control_output" => Value::Vector6d([0.0; 6]),
-        "actual_TCP_pose" => Value::Vector6d(kinematics::forward_pose_tcp(&w.q, &w.tcp)),
-        "actual_TCP_speed" => Value::Vector6d(kinematics::tcp_speed_tcp(&w.q, &w.qd, &w.tcp)),
-        "actual_TCP_force" | "ft_raw_wrench" => Value::Vector6d([0.0; 6]),
-        "target_TCP_pose" => Value::Vector6d(kinematics::forward_pose_tcp(&w.target_q, &w.tcp)),
-        "target_TCP_speed" => Value::Vector6d(kinematics::tcp_speed_tcp(&w.target_q, &w.target_qd, &w.tcp)),
-        "tcp_offset" => Value::Vector6d(w.tcp),
-        "actual_digital_input_bits" => Value::Uint64(0),
-        "actual_digital_output_bits" => Value::Uint64(
+/// An output variable's value from the emulator's state.
+type Output = fn(&World) -> Value;
+
+/// Whether the arm is powered (running or idle).
+fn powered(w: &World) -> bool {
+    w.robot_mode == ROBOT_RUNNING || w.robot_mode == ROBOT_IDLE
+}
+
+/// The output variables of UR's RTDE guide that a UR5 has, by name, with the controllers
+/// that have them; the registers are [`register_value`]. Currents, voltages and
+/// temperatures are plausible constants (no motor model).
+const OUTPUTS: &[(&[&str], Series, Output)] = &[
+    (&["timestamp"], Series::Both, |w| Value::Double(w.time)),
+    (&["target_q"], Series::Both, |w| Value::Vector6d(w.target_q)),
+    (&["target_qd"], Series::Both, |w| Value::Vector6d(w.target_qd)),
+    (&["target_qdd"], Series::Both, |w| Value::Vector6d(w.qdd)),
+    (&["target_current", "actual_current"], Series::Both, |w| Value::Vector6d(current(w))),
+    (&["target_moment"], Series::Both, |_| Value::Vector6d([0.0; 6])),
+    (&["actual_q"], Series::Both, |w| Value::Vector6d(w.q)),
+    (&["actual_qd"], Series::Both, |w| Value::Vector6d(w.qd)),
+    (&["actual_qdd"], Series::ESeries, |w| Value::Vector6d(w.qdd)),
+    (&["actual_current_window"], Series::Both, |_| Value::Vector6d([0.5; 6])),
+    (&["joint_control_output"], Series::Both, |_| Value::Vector6d([0.0; 6])),
+    (&["actual_TCP_pose"], Series::Both, |w| Value::Vector6d(kinematics::forward_pose_tcp(&w.q, &w.tcp))),
+    (&["actual_TCP_speed"], Series::Both, |w| Value::Vector6d(kinematics::tcp_speed_tcp(&w.q, &w.qd, &w.tcp))),
+    (&["actual_TCP_force", "ft_raw_wrench"], Series::Both, |_| Value::Vector6d([0.0; 6])),
+    (&["target_TCP_pose"], Series::Both, |w| Value::Vector6d(kinematics::forward_pose_tcp(&w.target_q, &w.tcp))),
+    (&["target_TCP_speed"], Series::Both, |w| {
+        Value::Vector6d(kinematics::tcp_speed_tcp(&w.target_q, &w.target_qd, &w.tcp))
+    }),
+    (&["tcp_offset"], Series::Both, |w| Value::Vector6d(w.tcp)),
+    (&["actual_digital_input_bits"], Series::Both, |_| Value::Uint64(0)),
+    (&["actual_digital_output_bits"], Series::Both, |w| {
+        Value::Uint64(
             u64::from(w.digital.standard) | u64::from(w.digital.configurable) << 8 | u64::from(w.digital.tool) << 16,
-        ),
-        "joint_temperatures" => Value::Vector6d([35.0; 6]),
-        "actual_execution_time" => Value::Double(0.3),
-        "robot_mode" => Value::Int32(w.robot_mode),
-        "joint_mode" => Value::Vector6Int32(
+        )
+    }),
+    (&["joint_temperatures"], Series::Both, |_| Value::Vector6d([35.0; 6])),
+    (&["actual_execution_time"], Series::Both, |_| Value::Double(0.3)),
+    (&["robot_mode"], Series::Both, |w| Value::Int32(w.robot_mode)),
+    (&["joint_mode"], Series::Both, |w| {
+        Value::Vector6Int32(
             [if w.robot_mode == ROBOT_RUNNING {
                 253 // JOINT_RUNNING_MODE
-            } else if powered {
+            } else if powered(w) {
                 255 // JOINT_IDLE_MODE
             } else {
                 239 // JOINT_POWER_OFF_MODE
             }; 6],
-        ),
-        "safety_mode" => Value::Int32(w.safety_mode),
-        "safety_status" if e_series => Value::Int32(w.safety_mode),
-        "actual_tool_accelerometer" => Value::Vector3d(kinematics::gravity_in_tool(&w.q, &w.tcp)),
-        // The trajectory limiter's own scaling (the slider is `target_speed_fraction`; a
-        // client multiplies the two): the arm here is never slowed by a limit.
-        "speed_scaling" => Value::Double(if powered && !pstop { 1.0 } else { 0.0 }),
-        "target_speed_fraction" => Value::Double(w.speed_slider),
-        "actual_momentum" => Value::Double(0.0),
-        "actual_main_voltage" => Value::Double(48.0),
-        "actual_robot_voltage" => Value::Double(if powered { 48.0 } else { 0.0 }),
-        "actual_robot_current" => {
-            Value::Double(if powered { 0.8 + current(w).iter().map(|c| c.abs()).sum::<f64>() * 0.1 } else { 0.0 })
-        }
-        "actual_joint_voltage" => Value::Vector6d([if powered { 47.5 } else { 0.0 }; 6]),
-        "runtime_state" => Value::Uint32(w.runtime_state()),
-        "elbow_position" => Value::Vector3d(kinematics::elbow(&w.q)),
-        "elbow_velocity" => {
-            let dt = 1e-4;
-            let q1: [f64; 6] = std::array::from_fn(|j| w.q[j] + w.qd[j] * dt);
-            let (a, b) = (kinematics::elbow(&w.q), kinematics::elbow(&q1));
-            Value::Vector3d(std::array::from_fn(|i| (b[i] - a[i]) / dt))
-        }
-        "robot_status_bits" => Value::Uint32(u32::from(powered) | u32::from(w.run_state == RunState::Playing) << 1),
-        "safety_status_bits" => Value::Uint32(if pstop {
+        )
+    }),
+    (&["safety_mode"], Series::Both, |w| Value::Int32(w.safety_mode)),
+    (&["safety_status"], Series::ESeries, |w| Value::Int32(w.safety_mode)),
+    (&["actual_tool_accelerometer"], Series::Both, |w| Value::Vector3d(kinematics::gravity_in_tool(&w.q, &w.tcp))),
+    // The trajectory limiter's own scaling (the slider is `target_speed_fraction`; a
+    // client multiplies the two): the arm here is never slowed by a limit.
+    (&["speed_scaling"], Series::Both, |w| {
+        Value::Double(if powered(w) && w.safety_mode != SAFETY_PROTECTIVE_STOP { 1.0 } else { 0.0 })
+    }),
+    (&["target_speed_fraction"], Series::Both, |w| Value::Double(w.speed_slider)),
+    (&["actual_momentum"], Series::Both, |_| Value::Double(0.0)),
+    (&["actual_main_voltage"], Series::Both, |_| Value::Double(48.0)),
+    (&["actual_robot_voltage"], Series::Both, |w| Value::Double(if powered(w) { 48.0 } else { 0.0 })),
+    (&["actual_robot_current"], Series::Both, |w| {
+        Value::Double(if powered(w) { 0.8 + current(w).iter().map(|c| c.abs()).sum::<f64>() * 0.1 } else { 0.0 })
+    }),
+    (&["actual_joint_voltage"], Series::Both, |w| Value::Vector6d([if powered(w) { 47.5 } else { 0.0 }; 6])),
+    (&["runtime_state"], Series::Both, |w| Value::Uint32(w.runtime_state())),
+    (&["elbow_position"], Series::Both, |w| Value::Vector3d(kinematics::elbow(&w.q))),
+    (&["elbow_velocity"], Series::Both, |w| {
+        let dt = 1e-4;
+        let q1: [f64; 6] = std::array::from_fn(|j| w.q[j] + w.qd[j] * dt);
+        let (a, b) = (kinematics::elbow(&w.q), kinematics::elbow(&q1));
+        Value::Vector3d(std::array::from_fn(|i| (b[i] - a[i]) / dt))
+    }),
+    (&["robot_status_bits"], Series::Both, |w| {
+        Value::Uint32(u32::from(powered(w)) | u32::from(w.run_state == RunState::Playing) << 1)
+    }),
+    (&["safety_status_bits"], Series::Both, |w| {
+        Value::Uint32(if w.safety_mode == SAFETY_PROTECTIVE_STOP {
             1 << 2 | 1 << 10 // protective stopped, stopped due to safety
         } else if w.safety_mode == SAFETY_NORMAL {
             1 // normal mode
         } else {
             0
-        }),
-        "analog_io_types" => Value::Uint32(0),
-        "standard_analog_input0" | "standard_analog_input1" => Value::Double(0.0),
-        "standard_analog_output0" => Value::Double(w.analog_out[0]),
-        "standard_analog_output1" => Value::Double(w.analog_out[1]),
-        "io_current" => Value::Double(0.05),
-        "euromap67_input_bits" | "euromap67_output_bits" => Value::Uint32(0),
-        "euromap67_24V_voltage" | "euromap67_24V_current" => Value::Double(0.0),
-        "tool_mode" => Value::Uint32(253),
-        "tool_analog_input_types" => Value::Uint32(0),
-        "tool_analog_input0" | "tool_analog_input1" => Value::Double(0.0),
-        "tool_output_voltage" => Value::Int32(0),
-        "tool_output_current" => Value::Double(0.0),
-        "tool_temperature" => Value::Double(33.0),
-        "tcp_force_scalar" => Value::Double(0.0),
-        "output_bit_registers0_to_31" => Value::Uint32(w.bits_out as u32),
-        "output_bit_registers32_to_63" => Value::Uint32((w.bits_out >> 32) as u32),
-        "input_bit_registers0_to_31" => Value::Uint32(w.bits_in as u32),
-        "input_bit_registers32_to_63" => Value::Uint32((w.bits_in >> 32) as u32),
-        "tool_output_mode" if e_series => Value::Uint8(0),
-        "tool_digital_output0_mode" | "tool_digital_output1_mode" if e_series => Value::Uint8(1),
-        "payload" => Value::Double(w.payload.0),
-        "payload_cog" => Value::Vector3d(w.payload.1),
-        "payload_inertia" => Value::Vector6d([0.0; 6]),
-        "script_control_line" => Value::Uint32(w.script_line),
-        "joint_position_deviation_ratio" | "collision_detection_ratio" if e_series => Value::Double(0.0),
-        "speed_slider_fraction" => Value::Double(w.speed_slider),
-        _ => {
-            if let Some(n) = reg("output_int_register_") {
-                Value::Int32(w.int_out[n])
-            } else if let Some(n) = reg("output_double_register_") {
-                Value::Double(w.double_out[n])
-            } else if let Some(n) = reg("input_int_register_") {
-                Value::Int32(w.int_in[n])
-            } else if let Some(n) = reg("input_double_register_") {
-                Value::Double(w.double_in[n])
-            } else if let Some(n) = bit("output_bit_register_") {
-                Value::Bool(w.bits_out >> n & 1 == 1)
-            } else if let Some(n) = bit("input_bit_register_") {
-                Value::Bool(w.bits_in >> n & 1 == 1)
-            } else {
-                return None;
-            }
-        }
+        })
+    }),
+    (&["analog_io_types"], Series::Both, |_| Value::Uint32(0)),
+    (&["standard_analog_input0", "standard_analog_input1"], Series::Both, |_| Value::Double(0.0)),
+    (&["standard_analog_output0"], Series::Both, |w| Value::Double(w.analog_out[0])),
+    (&["standard_analog_output1"], Series::Both, |w| Value::Double(w.analog_out[1])),
+    (&["io_current"], Series::Both, |_| Value::Double(0.05)),
+    (&["euromap67_input_bits", "euromap67_output_bits"], Series::Both, |_| Value::Uint32(0)),
+    (&["euromap67_24V_voltage", "euromap67_24V_current"], Series::Both, |_| Value::Double(0.0)),
+    (&["tool_mode"], Series::Both, |_| Value::Uint32(253)),
+    (&["tool_analog_input_types"], Series::Both, |_| Value::Uint32(0)),
+    (&["tool_analog_input0", "tool_analog_input1"], Series::Both, |_| Value::Double(0.0)),
+    (&["tool_output_voltage"], Series::Both, |_| Value::Int32(0)),
+    (&["tool_output_current"], Series::Both, |_| Value::Double(0.0)),
+    (&["tool_temperature"], Series::Both, |_| Value::Double(33.0)),
+    (&["tcp_force_scalar"], Series::Both, |_| Value::Double(0.0)),
+    (&["output_bit_registers0_to_31"], Series::Both, |w| Value::Uint32(w.bits_out as u32)),
+    (&["output_bit_registers32_to_63"], Series::Both, |w| Value::Uint32((w.bits_out >> 32) as u32)),
+    (&["input_bit_registers0_to_31"], Series::Both, |w| Value::Uint32(w.bits_in as u32)),
+    (&["input_bit_registers32_to_63"], Series::Both, |w| Value::Uint32((w.bits_in >> 32) as u32)),
+    (&["tool_output_mode"], Series::ESeries, |_| Value::Uint8(0)),
+    (&["tool_digital_output0_mode", "tool_digital_output1_mode"], Series::ESeries, |_| Value::Uint8(1)),
+    (&["payload"], Series::Both, |w| Value::Double(w.payload.0)),
+    (&["payload_cog"], Series::Both, |w| Value::Vector3d(w.payload.1)),
+    (&["payload_inertia"], Series::Both, |_| Value::Vector6d([0.0; 6])),
+    (&["script_control_line"], Series::Both, |w| Value::Uint32(w.script_line)),
+    (&["joint_position_deviation_ratio", "collision_detection_ratio"], Series::ESeries, |_| Value::Double(0.0)),
+    (&["speed_slider_fraction"], Series::Both, |w| Value::Double(w.speed_slider)),
+];
+
+/// The value of output variable `name`, or `None` when the controller has no such
+/// variable: a named variable of [`OUTPUTS`] this controller has, else a register.
+pub(super) fn output_value(sh: &Shared, w: &World, name: &str) -> Option<Value> {
+    match OUTPUTS.iter().find(|(names, series, _)| names.contains(&name) && series.on(&sh.cfg)) {
+        Some((_, _, value)) => Some(value(w)),
+        None => register_value(w, name),
+    }
+}
+
+/// The value of register variable `name` (`output_int_register_N`, …), if it is one.
+fn register_value(w: &World, name: &str) -> Option<Value> {
+    let reg = |prefix: &str| name.strip_prefix(prefix).and_then(|n| n.parse::<usize>().ok()).filter(|&n| n < REGISTERS);
+    let bit =
+        |prefix: &str| name.strip_prefix(prefix).and_then(|n| n.parse::<u32>().ok()).filter(|n| (64..128).contains(n));
+    Some(if let Some(n) = reg("output_int_register_") {
+        Value::Int32(w.int_out[n])
+    } else if let Some(n) = reg("output_double_register_") {
+        Value::Double(w.double_out[n])
+    } else if let Some(n) = reg("input_int_register_") {
+        Value::Int32(w.int_in[n])
+    } else if let Some(n) = reg("input_double_register_") {
+        Value::Double(w.double_in[n])
+    } else if let Some(n) = bit("output_bit_register_") {
+        Value::Bool(w.bits_out >> n & 1 == 1)
+    } else if let Some(n) = bit("input_bit_register_") {
+        Value::Bool(w.bits_in >> n & 1 == 1)
+    } else {
+        return None;
     })
 }
 
 /// Joint currents (A): a holding current plus a share proportional to acceleration.
 fn current(w: &World) -> [f64; 6] {
     std::array::from_fn(|j| 0.3 + 0.5 * w.qdd[j].abs().min(10.0))
-}
-
-/// An RTDE input variable.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) enum Input {
-    Int(usize),
-    Double(usize),
-    /// `input_bit_registers0_to_31` (0) / `32_to_63` (32).
-    Bits(u32),
-    Bit(u32),
-    SliderMask,
-    Slider,
-    Mask(&'static str),
-    StandardOut,
-    ConfigurableOut,
-    ToolOut,
-    AnalogType,
-    Analog(usize),
-    ExternalForce,
-}
-
-impl Input {
-    fn field_type(self) -> FieldType {
-        match self {
-            Input::Int(_) => FieldType::Int32,
-            Input::Double(_) | Input::Slider | Input::Analog(_) => FieldType::Double,
-            Input::Bits(_) | Input::SliderMask => FieldType::Uint32,
-            Input::Bit(_) => FieldType::Bool,
-            Input::Mask(_) | Input::StandardOut | Input::ConfigurableOut | Input::ToolOut | Input::AnalogType => {
-                FieldType::Uint8
-            }
-            Input::ExternalForce => FieldType::Vector6d,
-        }
-    }
 }
 
 /// The input variable `name`, if the controller has it.
@@ -216,9 +210,6 @@ pub(super) fn input_slot(name: &str) -> Option<Input> {
 fn masked(old: u8, value: u8, mask: u32) -> u8 {
     (old & !(mask as u8)) | (value & mask as u8)
 }
-
-/// One RTDE input package, waiting for the start of the next control cycle.
-pub(super) struct Pending(Vec<(Input, String, Value)>);
 
 /// Applies the input packages received since the last cycle, in order (the controller
 /// calls this at the start of each cycle).

@@ -16,8 +16,9 @@ use std::net::TcpStream;
 use std::sync::Arc;
 use std::time::Duration;
 
+use super::config::safety_violation;
 use super::motion::Active;
-use super::{Digital, REGISTERS, Request, Shared, Watchdog, lock};
+use super::state::{Digital, REGISTERS, Request, Shared, Watchdog, lock};
 use crate::robot::client::SAFETY_PROTECTIVE_STOP;
 use crate::robot::kinematics;
 use crate::robot::urscript::{self, ArmState, Bank, Motion, Robot, ScriptError, Value};
@@ -297,7 +298,7 @@ impl Robot for Arm {
     }
 
     fn safety_violation(&self, q: &[f64; 6]) -> Option<String> {
-        super::safety_violation(&self.0.cfg, q).map(str::to_owned)
+        safety_violation(&self.0.cfg, q).map(str::to_owned)
     }
 
     fn protective_stop(&self) {

@@ -1,6 +1,8 @@
 //! The emulator with its interpreter, on free ports, in real time.
 
+use super::motion::Trapezoid;
 use super::*;
+use crate::robot::kinematics::{Box3, Pose, Q_REF};
 use crate::robot::script::{Mode, ScriptParams};
 
 fn emulator(rate_hz: u32) -> Emulator {
