@@ -4,10 +4,65 @@
 //! as on the controller; functions of the real controller this emulator does not model
 //! (force mode, conveyor tracking, …) say so by name.
 
-use super::eval::{self, Args, Flow, Thread, error};
+use super::ast::Pos;
+use super::error::{Flow, error};
+use super::robot::{Bank, Digital, Motion, Robot};
+use super::thread::{MAX_STRING, Thread};
 use super::value::Value;
-use super::{Bank, Digital, Motion};
 use crate::robot::kinematics;
+
+/// Arguments of a call, evaluated.
+pub struct Args {
+    /// Positional.
+    pub pos: Vec<Value>,
+    /// Named.
+    pub named: Vec<(String, Value)>,
+    /// Where the call is.
+    pub at: Pos,
+    /// The function's name.
+    pub name: String,
+}
+
+impl Args {
+    /// Argument `i`, or the one named `name`.
+    pub fn get(&self, i: usize, name: &str) -> Option<&Value> {
+        self.pos.get(i).or_else(|| self.named.iter().find(|(n, _)| n == name).map(|(_, v)| v))
+    }
+
+    /// A required argument.
+    pub fn req(&self, i: usize, name: &str) -> Result<&Value, Flow> {
+        self.get(i, name).ok_or_else(|| error(self.at, format!("`{}` needs its argument `{name}`", self.name)))
+    }
+
+    /// A number argument, or `default` when absent.
+    pub fn num(&self, i: usize, name: &str, default: Option<f64>) -> Result<f64, Flow> {
+        match (self.get(i, name), default) {
+            (None, Some(d)) => Ok(d),
+            (None, None) => Err(error(self.at, format!("`{}` needs its argument `{name}`", self.name))),
+            (Some(v), _) => v.num().ok_or_else(|| {
+                error(self.at, format!("`{}`: argument `{name}` must be a number, not {}", self.name, v.type_name()))
+            }),
+        }
+    }
+
+    /// Six numbers (a pose or a list of six).
+    pub fn six(&self, i: usize, name: &str) -> Result<[f64; 6], Flow> {
+        let v = self.req(i, name)?;
+        v.six().ok_or_else(|| {
+            error(self.at, format!("`{}`: argument `{name}` must be a pose or 6 numbers, not {v}", self.name))
+        })
+    }
+
+    /// An integer argument.
+    pub fn int(&self, i: usize, name: &str) -> Result<i64, Flow> {
+        match self.req(i, name)? {
+            Value::Int(v) => Ok(*v),
+            Value::Float(f) if f.fract() == 0.0 && f.is_finite() => Ok(*f as i64),
+            Value::Bool(b) => Ok(i64::from(*b)),
+            v => Err(error(self.at, format!("`{}`: argument `{name}` must be an integer, not {v}", self.name))),
+        }
+    }
+}
 
 /// Functions of the real controller that this emulator knows but does not model: a call
 /// is accepted without effect and logged once per program (`not modelled`), so that a
@@ -116,41 +171,9 @@ fn motion(th: &mut Thread, a: &Args) -> Result<Value, Flow> {
             let id = robot.command(Motion::StopL { acc, acc_rot });
             wait_done(th, a, id)
         }
-        "movej" => {
-            let now = robot.state();
-            let q = match a.req(0, "q")? {
-                Value::Pose(p) => kinematics::inverse_near(p, &now.tcp, &now.q)
-                    .ok_or_else(|| error(a.at, format!("`movej`: no inverse kinematics for {}", Value::Pose(*p))))?,
-                v => {
-                    v.six().ok_or_else(|| error(a.at, format!("`movej` needs a pose or 6 joint positions, not {v}")))?
-                }
-            };
-            let (acc, vel, t) = (a.num(1, "a", Some(1.4))?, a.num(2, "v", Some(1.05))?, a.num(3, "t", Some(0.0))?);
-            let m = Motion::MoveJ { q, acc: acc.abs() * scale * scale, vel: vel.abs() * scale, t: t / scale };
-            let id = robot.command(m);
-            wait_done(th, a, id)
-        }
+        "movej" => move_joints(th, a, robot.as_ref(), scale),
         // servoc: the tool to the target at constant speed, like movel (blends not modelled).
-        "movel" | "movep" | "servoc" => {
-            let now = robot.state();
-            let pose = match a.req(0, "pose")? {
-                Value::Pose(p) => *p,
-                v => kinematics::forward_pose_tcp(
-                    &v.six().ok_or_else(|| error(a.at, format!("`{}` needs a pose or 6 joints, not {v}", a.name)))?,
-                    &now.tcp,
-                ),
-            };
-            line_in_reach(&now.q, &now.tcp, &pose).map_err(|m| error(a.at, format!("`{}`: {m}", a.name)))?;
-            let (acc, vel, t) = (a.num(1, "a", Some(1.2))?, a.num(2, "v", Some(0.25))?, a.num(3, "t", Some(0.0))?);
-            let t = if a.name == "movel" { t } else { 0.0 };
-            let id = robot.command(Motion::MoveL {
-                pose,
-                acc: acc.abs() * scale * scale,
-                vel: vel.abs() * scale,
-                t: t / scale,
-            });
-            wait_done(th, a, id)
-        }
+        "movel" | "movep" | "servoc" => move_line(th, a, robot.as_ref(), scale),
         "servoj" => {
             let q = a.six(0, "q")?;
             let t = a.num(3, "t", Some(0.002))?.max(dt);
@@ -167,6 +190,40 @@ fn motion(th: &mut Thread, a: &Args) -> Result<Value, Flow> {
         }
         _ => Err(Flow::NotBuiltin),
     }
+}
+
+/// `movej(q, a, v, t)`: to joint positions (or a pose, through the inverse kinematics),
+/// rest to rest, its speeds scaled by the speed slider's `scale`.
+fn move_joints(th: &mut Thread, a: &Args, robot: &dyn Robot, scale: f64) -> Result<Value, Flow> {
+    let now = robot.state();
+    let q = match a.req(0, "q")? {
+        Value::Pose(p) => kinematics::inverse_near(p, &now.tcp, &now.q)
+            .ok_or_else(|| error(a.at, format!("`movej`: no inverse kinematics for {}", Value::Pose(*p))))?,
+        v => v.six().ok_or_else(|| error(a.at, format!("`movej` needs a pose or 6 joint positions, not {v}")))?,
+    };
+    let (acc, vel, t) = (a.num(1, "a", Some(1.4))?, a.num(2, "v", Some(1.05))?, a.num(3, "t", Some(0.0))?);
+    let m = Motion::MoveJ { q, acc: acc.abs() * scale * scale, vel: vel.abs() * scale, t: t / scale };
+    let id = robot.command(m);
+    wait_done(th, a, id)
+}
+
+/// `movel`/`movep`/`servoc(pose, a, v, t)`: the tool on a straight line to a pose (or to
+/// joint positions' pose), rest to rest, its speeds scaled by the speed slider's `scale`.
+fn move_line(th: &mut Thread, a: &Args, robot: &dyn Robot, scale: f64) -> Result<Value, Flow> {
+    let now = robot.state();
+    let pose = match a.req(0, "pose")? {
+        Value::Pose(p) => *p,
+        v => kinematics::forward_pose_tcp(
+            &v.six().ok_or_else(|| error(a.at, format!("`{}` needs a pose or 6 joints, not {v}", a.name)))?,
+            &now.tcp,
+        ),
+    };
+    line_in_reach(&now.q, &now.tcp, &pose).map_err(|m| error(a.at, format!("`{}`: {m}", a.name)))?;
+    let (acc, vel, t) = (a.num(1, "a", Some(1.2))?, a.num(2, "v", Some(0.25))?, a.num(3, "t", Some(0.0))?);
+    let t = if a.name == "movel" { t } else { 0.0 };
+    let id =
+        robot.command(Motion::MoveL { pose, acc: acc.abs() * scale * scale, vel: vel.abs() * scale, t: t / scale });
+    wait_done(th, a, id)
 }
 
 /// State and kinematics.
@@ -396,7 +453,7 @@ fn messages_and_maths(th: &mut Thread, a: &Args) -> Result<Value, Flow> {
             let mut out = String::new();
             for v in &a.pos {
                 out.push_str(&v.to_string());
-                if out.len() > eval::MAX_STRING {
+                if out.len() > MAX_STRING {
                     break;
                 }
             }
@@ -484,7 +541,7 @@ pub fn line_in_reach(q: &[f64; 6], tcp: &[f64; 6], goal: &[f64; 6]) -> Result<()
     for i in 1..=LINE_SAMPLES {
         let p = kinematics::interpolate_pose(&from, goal, i as f64 / LINE_SAMPLES as f64);
         near = kinematics::inverse_near(&p, tcp, &near)
-            .ok_or_else(|| format!("the line to {} leaves the arm's reach", super::Value::Pose(*goal)))?;
+            .ok_or_else(|| format!("the line to {} leaves the arm's reach", Value::Pose(*goal)))?;
     }
     Ok(())
 }

@@ -6,163 +6,18 @@
 //! program `def` that is run) are globals.
 
 use std::collections::{HashMap, HashSet};
+use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
-use std::time::Instant;
+use std::sync::atomic::Ordering;
 
-use super::ScriptError;
 use super::ast::{BinOp, Call, Def, Expr, Pos, Scope, Stmt};
-use super::builtins;
-use super::scheduler::{ProgramShared, ThreadSlot};
+use super::builtins::{self, Args};
+use super::error::{Flow, ScriptError, error};
+use super::program::{MAX_THREADS, Outcome, ProgramShared, ThreadSlot, lock};
+use super::thread::{Frame, Thread};
 use super::value::Value;
 
-/// Statements one thread may run within one control cycle before it is an error (the
-/// controller stops a program whose thread does not give up its time slice).
-pub const STATEMENTS_PER_CYCLE: u64 = 1_000_000;
-/// A thread that has run this many statements in one turn also has its wall time checked:
-/// past one control period, the program is stopped (so the control loop is never starved).
-/// Below it no program is timed, so a busy machine never stops an ordinary program.
-pub const TIMED_AFTER: u64 = 1024;
-/// Longest string a program may make (bytes; the controller's `str_cat` limit).
-pub const MAX_STRING: usize = 1023;
-/// Most values a program may hold in one list, nested lists counted whole.
-pub const MAX_LIST_ITEMS: usize = 10_000;
-
-/// Why evaluation stopped early.
-#[derive(Debug)]
-pub enum Flow {
-    /// `return`.
-    Return(Value),
-    /// `break`.
-    Break,
-    /// `continue`.
-    Continue,
-    /// `halt`: the program ends.
-    Halt,
-    /// This thread was killed, or the program is ending.
-    Killed,
-    /// A runtime error.
-    Error(ScriptError),
-    /// Inside `builtins` only: this group of built-ins has no function of that name (the
-    /// next group is asked; never leaves `builtins::call`).
-    NotBuiltin,
-}
-
-/// A runtime error at `pos`.
-pub fn error(pos: Pos, msg: impl Into<String>) -> Flow {
-    Flow::Error(ScriptError::new(pos.line, pos.col, msg))
-}
-
-struct Frame {
-    locals: HashMap<String, Value>,
-    globals: HashSet<String>,
-    program_level: bool,
-}
-
-/// One running URScript thread.
-pub struct Thread {
-    /// The program's shared state (definitions, globals, the robot).
-    pub sh: Arc<ProgramShared>,
-    /// This thread's turn-taking slot.
-    pub slot: Arc<ThreadSlot>,
-    frames: Vec<Frame>,
-    budget: u64,
-    /// When this thread's turn in the current cycle began.
-    turn_start: Instant,
-    /// The statement being run (for `script_control_line`).
-    pub line: u32,
-}
-
-/// Arguments of a call, evaluated.
-pub struct Args {
-    /// Positional.
-    pub pos: Vec<Value>,
-    /// Named.
-    pub named: Vec<(String, Value)>,
-    /// Where the call is.
-    pub at: Pos,
-    /// The function's name.
-    pub name: String,
-}
-
-impl Args {
-    /// Argument `i`, or the one named `name`.
-    pub fn get(&self, i: usize, name: &str) -> Option<&Value> {
-        self.pos.get(i).or_else(|| self.named.iter().find(|(n, _)| n == name).map(|(_, v)| v))
-    }
-
-    /// A required argument.
-    pub fn req(&self, i: usize, name: &str) -> Result<&Value, Flow> {
-        self.get(i, name).ok_or_else(|| error(self.at, format!("`{}` needs its argument `{name}`", self.name)))
-    }
-
-    /// A number argument, or `default` when absent.
-    pub fn num(&self, i: usize, name: &str, default: Option<f64>) -> Result<f64, Flow> {
-        match (self.get(i, name), default) {
-            (None, Some(d)) => Ok(d),
-            (None, None) => Err(error(self.at, format!("`{}` needs its argument `{name}`", self.name))),
-            (Some(v), _) => v.num().ok_or_else(|| {
-                error(self.at, format!("`{}`: argument `{name}` must be a number, not {}", self.name, v.type_name()))
-            }),
-        }
-    }
-
-    /// Six numbers (a pose or a list of six).
-    pub fn six(&self, i: usize, name: &str) -> Result<[f64; 6], Flow> {
-        let v = self.req(i, name)?;
-        v.six().ok_or_else(|| {
-            error(self.at, format!("`{}`: argument `{name}` must be a pose or 6 numbers, not {v}", self.name))
-        })
-    }
-
-    /// An integer argument.
-    pub fn int(&self, i: usize, name: &str) -> Result<i64, Flow> {
-        match self.req(i, name)? {
-            Value::Int(v) => Ok(*v),
-            Value::Float(f) if f.fract() == 0.0 && f.is_finite() => Ok(*f as i64),
-            Value::Bool(b) => Ok(i64::from(*b)),
-            v => Err(error(self.at, format!("`{}`: argument `{name}` must be an integer, not {v}", self.name))),
-        }
-    }
-}
-
 impl Thread {
-    /// A thread with no frames yet.
-    pub fn new(sh: Arc<ProgramShared>, slot: Arc<ThreadSlot>) -> Thread {
-        Thread { sh, slot, frames: Vec::new(), budget: 0, turn_start: Instant::now(), line: 0 }
-    }
-
-    /// Gives up the rest of this control cycle (`sync()` and every motion do).
-    pub fn yield_cycle(&mut self) -> Result<(), Flow> {
-        if self.sh.secondary {
-            return Err(error(
-                Pos { line: self.line, col: 1 },
-                "a secondary (`sec`) program must finish within one control step: no sync(), sleep() or motion \
-                 (runtime is too much behind)",
-            ));
-        }
-        self.budget = 0;
-        let r = self.slot.yield_turn(&self.sh);
-        self.turn_start = Instant::now();
-        r
-    }
-
-    /// `v`, or a runtime error at `pos` when it is larger than a program may hold.
-    pub fn bounded(&self, v: Value, pos: Pos) -> Result<Value, Flow> {
-        match &v {
-            Value::Str(s) if s.len() > MAX_STRING => {
-                Err(error(pos, format!("string of {} bytes: longer than the {MAX_STRING} a program may make", s.len())))
-            }
-            Value::List(_) if v.items() > MAX_LIST_ITEMS => Err(error(
-                pos,
-                format!(
-                    "list of {} values (nested lists counted whole): more than the {MAX_LIST_ITEMS} a program may hold",
-                    v.items()
-                ),
-            )),
-            _ => Ok(v),
-        }
-    }
-
     /// Runs statements at program level (assignments are globals).
     pub fn run_program(&mut self, body: &[Stmt]) -> Result<(), Flow> {
         self.frames.push(Frame { locals: HashMap::new(), globals: HashSet::new(), program_level: true });
@@ -189,37 +44,6 @@ impl Thread {
     fn block(&mut self, body: &[Stmt]) -> Result<(), Flow> {
         for s in body {
             self.statement(s)?;
-        }
-        Ok(())
-    }
-
-    fn tick_budget(&mut self, pos: Pos) -> Result<(), Flow> {
-        self.line = pos.line;
-        self.budget += 1;
-        if self.budget >= TIMED_AFTER && self.budget.is_multiple_of(256) {
-            let took = self.turn_start.elapsed().as_secs_f64();
-            let period = self.sh.robot.steptime();
-            if took > period {
-                return Err(error(
-                    pos,
-                    format!(
-                        "thread ran {} statements for {:.1} ms in one control cycle of {:.1} ms without sync(), sleep() \
-                         or a motion: the controller stops such a program",
-                        self.budget,
-                        took * 1e3,
-                        period * 1e3
-                    ),
-                ));
-            }
-        }
-        if self.budget > STATEMENTS_PER_CYCLE {
-            return Err(error(
-                pos,
-                format!(
-                    "thread ran {STATEMENTS_PER_CYCLE} statements in one control cycle without sync(), sleep() or a \
-                     motion (the controller stops such a program: runtime too much behind)"
-                ),
-            ));
         }
         Ok(())
     }
@@ -513,4 +337,62 @@ fn set_index(target: &mut Value, idx: &[Value], v: Value, pos: Pos) -> Result<()
         }
         t => Err(error(pos, format!("cannot assign into {}", t.type_name()))),
     }
+}
+
+// Starting a thread lives here, beside the evaluator that runs it, so that `program`
+// (what the threads share) stays below `eval`.
+impl ProgramShared {
+    /// `run`: starts `def` as a thread; it first runs later in this same cycle.
+    pub fn spawn_thread(self: &Arc<Self>, def: Def) -> Result<usize, String> {
+        if lock(&self.threads).len() >= MAX_THREADS {
+            return Err(format!("more than {MAX_THREADS} threads"));
+        }
+        let id = self.next_id.fetch_add(1, Ordering::SeqCst);
+        self.start(id, &def.name.clone(), Entry::Thread(def)).map(|()| id)
+    }
+
+    pub(super) fn start(self: &Arc<Self>, id: usize, name: &str, entry: Entry) -> Result<(), String> {
+        let slot = Arc::new(ThreadSlot::new(id, name));
+        let (sh, s) = (Arc::clone(self), Arc::clone(&slot));
+        let h = std::thread::Builder::new()
+            .name(format!("urscript-{name}"))
+            .spawn(move || thread_main(sh, s, entry))
+            .map_err(|e| format!("cannot start thread `{name}`: {e}"))?;
+        lock(&self.threads).push(slot);
+        lock(&self.handles).push(h);
+        Ok(())
+    }
+}
+
+/// Where a thread starts: the program's top-level statements, the `def` run as the
+/// program, or a `thread` definition (`run`).
+pub(super) enum Entry {
+    Top(Vec<Stmt>),
+    Def(Def),
+    Thread(Def),
+}
+
+fn thread_main(sh: Arc<ProgramShared>, slot: Arc<ThreadSlot>, entry: Entry) {
+    slot.wait_for_turn();
+    if !slot.killed.load(Ordering::SeqCst) && !sh.ending.load(Ordering::SeqCst) {
+        let mut th = Thread::new(Arc::clone(&sh), Arc::clone(&slot));
+        let is_main = !matches!(entry, Entry::Thread(_));
+        // A bug in a built-in must not leave the controller waiting for this turn forever.
+        let r = std::panic::catch_unwind(AssertUnwindSafe(|| match &entry {
+            Entry::Top(body) => th.run_program(body),
+            Entry::Def(def) => th.run_def_as_program(def),
+            Entry::Thread(def) => th.run_thread(def),
+        }))
+        .unwrap_or_else(|_| {
+            Err(Flow::Error(ScriptError::new(th.line, 1, "internal error in the interpreter (a bug; please report)")))
+        });
+        slot.line.store(th.line, Ordering::SeqCst);
+        match r {
+            Err(Flow::Error(error)) => sh.finish(Outcome::Error { thread: slot.name.clone(), error }),
+            Err(Flow::Halt) => sh.finish(Outcome::Halted),
+            Ok(()) | Err(Flow::Return(_) | Flow::Break | Flow::Continue) if is_main => sh.finish(Outcome::Finished),
+            _ => {}
+        }
+    }
+    slot.exit();
 }

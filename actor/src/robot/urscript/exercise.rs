@@ -6,7 +6,11 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use super::{ArmState, Bank, Digital, Motion, Outcome, Robot, Scheduler, Value, parse};
+use super::parser::parse;
+use super::program::Outcome;
+use super::robot::{ArmState, Bank, Digital, Motion, Robot};
+use super::scheduler::Scheduler;
+use super::value::Value;
 
 /// Longest one control cycle of a program may take here. A thread stops itself one control
 /// period (8 ms) after it starts computing; the rest is room for a busy machine.

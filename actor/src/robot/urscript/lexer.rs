@@ -2,7 +2,7 @@
 //! tokens (they end statements); `#` starts a comment; blocks close with `end`, so
 //! indentation carries no meaning.
 
-use super::ScriptError;
+use super::error::ScriptError;
 
 /// What a token is.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,68 +75,16 @@ pub fn scan(src: &str) -> Result<Vec<Token>, ScriptError> {
         }
         if c.is_ascii_digit() || (c == '.' && chars.get(i + 1).is_some_and(char::is_ascii_digit)) {
             let start = i;
-            let mut float = false;
-            while i < chars.len() {
-                let d = chars[i];
-                if d.is_ascii_digit() {
-                    i += 1;
-                } else if d == '.' && !float {
-                    float = true;
-                    i += 1;
-                } else if (d == 'e' || d == 'E')
-                    && (chars.get(i + 1).is_some_and(char::is_ascii_digit)
-                        || (matches!(chars.get(i + 1), Some('+' | '-'))
-                            && chars.get(i + 2).is_some_and(char::is_ascii_digit)))
-                {
-                    float = true;
-                    i += 2;
-                } else {
-                    break;
-                }
-            }
-            let text: String = chars[start..i].iter().collect();
+            let tok = number(&chars, &mut i, l0, c0)?;
             col += (i - start) as u32;
-            let bad = |_| ScriptError::new(l0, c0, format!("malformed number `{text}`"));
-            let tok = if float {
-                Tok::Float(text.parse().map_err(bad)?)
-            } else {
-                match text.parse::<i64>() {
-                    Ok(v) => Tok::Int(v),
-                    Err(_) => Tok::Float(text.parse().map_err(bad)?),
-                }
-            };
             push(&mut out, tok);
             continue;
         }
         if c == '"' || c == '\'' {
-            let mut s = String::new();
-            i += 1;
-            col += 1;
-            loop {
-                let Some(&d) = chars.get(i) else {
-                    return Err(ScriptError::new(l0, c0, "string not closed before the end of the text"));
-                };
-                i += 1;
-                col += 1;
-                if d == c {
-                    break;
-                }
-                if d == '\n' {
-                    return Err(ScriptError::new(l0, c0, "string not closed before the end of the line"));
-                }
-                if d == '\\' {
-                    let Some(&e) = chars.get(i) else { continue };
-                    i += 1;
-                    col += 1;
-                    s.push(match e {
-                        'n' => '\n',
-                        't' => '\t',
-                        other => other,
-                    });
-                } else {
-                    s.push(d);
-                }
-            }
+            // Every character of a string is one column, its quotes included.
+            let start = i;
+            let s = string(&chars, &mut i, l0, c0)?;
+            col += (i - start) as u32;
             push(&mut out, Tok::Str(s));
             continue;
         }
@@ -152,6 +100,73 @@ pub fn scan(src: &str) -> Result<Vec<Token>, ScriptError> {
     out.push(Token { tok: Tok::Newline, line, col });
     out.push(Token { tok: Tok::Eof, line, col });
     Ok(out)
+}
+
+/// The number literal at `chars[*i]` (at `line:col`): an integer, or a float when it has
+/// a `.` or an exponent or is too large for an integer. Leaves `*i` after it.
+fn number(chars: &[char], i: &mut usize, line: u32, col: u32) -> Result<Tok, ScriptError> {
+    let start = *i;
+    let mut float = false;
+    while *i < chars.len() {
+        let d = chars[*i];
+        if d.is_ascii_digit() {
+            *i += 1;
+        } else if d == '.' && !float {
+            float = true;
+            *i += 1;
+        } else if (d == 'e' || d == 'E')
+            && (chars.get(*i + 1).is_some_and(char::is_ascii_digit)
+                || (matches!(chars.get(*i + 1), Some('+' | '-'))
+                    && chars.get(*i + 2).is_some_and(char::is_ascii_digit)))
+        {
+            float = true;
+            *i += 2;
+        } else {
+            break;
+        }
+    }
+    let text: String = chars[start..*i].iter().collect();
+    let bad = |_| ScriptError::new(line, col, format!("malformed number `{text}`"));
+    Ok(if float {
+        Tok::Float(text.parse().map_err(bad)?)
+    } else {
+        match text.parse::<i64>() {
+            Ok(v) => Tok::Int(v),
+            Err(_) => Tok::Float(text.parse().map_err(bad)?),
+        }
+    })
+}
+
+/// The string literal whose opening quote is `chars[*i]` (at `line:col`), with `\n` and
+/// `\t` escapes; it ends at the same quote, on the same line. Leaves `*i` after it.
+fn string(chars: &[char], i: &mut usize, line: u32, col: u32) -> Result<String, ScriptError> {
+    let quote = chars[*i];
+    let mut s = String::new();
+    *i += 1;
+    loop {
+        let Some(&d) = chars.get(*i) else {
+            return Err(ScriptError::new(line, col, "string not closed before the end of the text"));
+        };
+        *i += 1;
+        if d == quote {
+            break;
+        }
+        if d == '\n' {
+            return Err(ScriptError::new(line, col, "string not closed before the end of the line"));
+        }
+        if d == '\\' {
+            let Some(&e) = chars.get(*i) else { continue };
+            *i += 1;
+            s.push(match e {
+                'n' => '\n',
+                't' => '\t',
+                other => other,
+            });
+        } else {
+            s.push(d);
+        }
+    }
+    Ok(s)
 }
 
 #[cfg(test)]

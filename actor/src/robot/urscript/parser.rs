@@ -1,8 +1,8 @@
 //! The parser: tokens to a [`Program`], by recursive descent. Nesting is bounded so that
 //! a malformed or hostile program is an error, never a stack overflow.
 
-use super::ScriptError;
 use super::ast::{BinOp, Call, Def, Expr, Pos, Program, Scope, Stmt};
+use super::error::ScriptError;
 use super::lexer::{Tok, Token, scan};
 
 /// Deepest nesting of blocks and expressions accepted.
@@ -194,44 +194,8 @@ impl Parser {
                 self.definition()?;
                 return Ok(Stmt::Nothing);
             }
-            "if" => {
-                self.next();
-                self.enter()?;
-                let mut branches = Vec::new();
-                let cond = self.expr()?;
-                self.expect_op(":")?;
-                let body = self.block(&["elif", "else", "end"])?;
-                branches.push((cond, body));
-                let mut otherwise = Vec::new();
-                loop {
-                    if self.is_word("elif") {
-                        self.next();
-                        let c = self.expr()?;
-                        self.expect_op(":")?;
-                        let b = self.block(&["elif", "else", "end"])?;
-                        branches.push((c, b));
-                    } else if self.is_word("else") {
-                        self.next();
-                        self.expect_op(":")?;
-                        otherwise = self.block(&["end"])?;
-                    } else {
-                        break;
-                    }
-                }
-                self.depth -= 1;
-                self.next(); // end
-                Stmt::If(branches, otherwise, pos)
-            }
-            "while" => {
-                self.next();
-                self.enter()?;
-                let cond = self.expr()?;
-                self.expect_op(":")?;
-                let body = self.block(&["end"])?;
-                self.depth -= 1;
-                self.next();
-                Stmt::While(cond, body, pos)
-            }
+            "if" => self.if_statement(pos)?,
+            "while" => self.while_statement(pos)?,
             "global" | "local" => {
                 self.next();
                 let name = self.ident("a variable name")?;
@@ -273,28 +237,73 @@ impl Parser {
             _ if KEYWORDS.contains(&word.as_str()) && word != "not" && word != "run" => {
                 return Err(self.error(format!("`{word}` cannot start a statement")));
             }
-            _ => {
-                // An assignment `x = …`, `x[i] = …`, or an expression statement.
-                let save = self.at;
-                self.next();
-                let mut index = Vec::new();
-                while self.is_op("[") {
-                    self.next();
-                    index.push(self.expr()?);
-                    self.expect_op("]")?;
-                }
-                if self.is_op("=") {
-                    self.next();
-                    let value = self.expr()?;
-                    Stmt::Assign { name: word, index, value, scope: Scope::Default, pos }
-                } else {
-                    self.at = save;
-                    Stmt::Expr(self.expr()?, pos)
-                }
-            }
+            _ => self.assignment_or_expression(word, pos)?,
         };
         self.end_of_statement()?;
         Ok(stmt)
+    }
+
+    /// `if COND: … elif COND: … else: … end` (the `if` not yet taken).
+    fn if_statement(&mut self, pos: Pos) -> Result<Stmt, ScriptError> {
+        self.next();
+        self.enter()?;
+        let mut branches = Vec::new();
+        let cond = self.expr()?;
+        self.expect_op(":")?;
+        let body = self.block(&["elif", "else", "end"])?;
+        branches.push((cond, body));
+        let mut otherwise = Vec::new();
+        loop {
+            if self.is_word("elif") {
+                self.next();
+                let c = self.expr()?;
+                self.expect_op(":")?;
+                let b = self.block(&["elif", "else", "end"])?;
+                branches.push((c, b));
+            } else if self.is_word("else") {
+                self.next();
+                self.expect_op(":")?;
+                otherwise = self.block(&["end"])?;
+            } else {
+                break;
+            }
+        }
+        self.depth -= 1;
+        self.next(); // end
+        Ok(Stmt::If(branches, otherwise, pos))
+    }
+
+    /// `while COND: … end` (the `while` not yet taken).
+    fn while_statement(&mut self, pos: Pos) -> Result<Stmt, ScriptError> {
+        self.next();
+        self.enter()?;
+        let cond = self.expr()?;
+        self.expect_op(":")?;
+        let body = self.block(&["end"])?;
+        self.depth -= 1;
+        self.next();
+        Ok(Stmt::While(cond, body, pos))
+    }
+
+    /// A statement that starts with the name `word` (not yet taken): an assignment
+    /// `x = …`, `x[i] = …`, or an expression statement.
+    fn assignment_or_expression(&mut self, word: String, pos: Pos) -> Result<Stmt, ScriptError> {
+        let save = self.at;
+        self.next();
+        let mut index = Vec::new();
+        while self.is_op("[") {
+            self.next();
+            index.push(self.expr()?);
+            self.expect_op("]")?;
+        }
+        if self.is_op("=") {
+            self.next();
+            let value = self.expr()?;
+            Ok(Stmt::Assign { name: word, index, value, scope: Scope::Default, pos })
+        } else {
+            self.at = save;
+            Ok(Stmt::Expr(self.expr()?, pos))
+        }
     }
 
     fn expr(&mut self) -> Result<Expr, ScriptError> {
