@@ -1,10 +1,11 @@
 //! `dtppo-reference`: the reference runs that prove a change kept behaviour, and the bits
 //! that travel between machines. `record` runs a fixed set of short, seeded runs (Reacher
-//! default and faithful, the double pendulum, a dt-aware run at δt 4 ms and a 2-run sweep)
-//! with the binaries of a folder and writes digests of everything they decide: each run's
-//! `metrics.csv` without its wall-clock columns, `batches.csv` without the actors' random
-//! incarnation ids, the final `checkpoint.json`, and the sweep's `runs.csv` and
-//! `summary.csv` without their build and kernel-path columns. `compare`
+//! default and faithful, the double pendulum, a dt-aware run at δt 4 ms, a Reacher run whose
+//! learner is killed and resumed, and a 2-run sweep) with the binaries of a folder and writes
+//! digests of everything they decide: each run's `metrics.csv` without its wall-clock
+//! columns, `batches.csv` without the actors' random incarnation ids (not for the resumed
+//! run), the final `checkpoint.json`, and the sweep's `runs.csv` and `summary.csv` without
+//! their build and kernel-path columns. `compare`
 //! says which digests differ between two such files (exit 1 when any does).
 //!
 //! ```sh
@@ -49,6 +50,20 @@ const RUNS: [(&str, &[&str]); 4] = [
         &["--cycle-time-ms", "4", "--scheme", "dt-aware", "--total-physics-steps", "48000", "--seed", "14"],
     ),
 ];
+
+/// The resumed reference run: name and `learner run` flags (20 updates, a checkpoint every
+/// 2). Its learner is SIGKILLed once `metrics.csv` holds [`KILL_AFTER_ROWS`] rows, its
+/// actors are waited out, and `learner run --resume` finishes it. A resumed run reproduces
+/// the uninterrupted one, so its digests do not depend on when the kill landed.
+const RESUMED: (&str, &[&str]) =
+    ("reacher-resumed", &["--total-physics-steps", "320000", "--seed", "15", "--checkpoint-every", "2"]);
+
+/// Metrics rows the resumed run's first learner writes before it is killed (of 20: a wide
+/// margin before it would end on its own).
+const KILL_AFTER_ROWS: usize = 5;
+
+/// How long any one reference command (or the wait for a kill) may take.
+const LIMIT: Duration = Duration::from_secs(1800);
 
 /// The 2-run sweep's spec (repository-relative).
 const SWEEP_SPEC: &str = "tests/reference/sweep.toml";
@@ -118,12 +133,77 @@ fn file_digest(path: &Path) -> Result<String, String> {
 }
 
 fn run(c: Command, what: &str) -> Result<(), String> {
-    let out = dtppo_tests::run_bounded(c, Duration::from_secs(1800));
+    let out = dtppo_tests::run_bounded(c, LIMIT);
     if out.status.success() {
         Ok(())
     } else {
         Err(format!("{what} failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr)))
     }
+}
+
+/// `learner run` of reference run `name` with `flags`, its run folder under `scratch`.
+fn learner_run(learner: &Path, actor: &Path, scratch: &Path, name: &str, flags: &[&str]) -> Command {
+    let mut c = Command::new(learner);
+    c.current_dir(dtppo_tests::repo_root())
+        .args(["run", "--quiet", "--run-id", name, "--runs-dir"])
+        .arg(scratch)
+        .arg("--actor-bin")
+        .arg(actor)
+        .args(flags)
+        .stdin(Stdio::null());
+    c
+}
+
+/// Waits until `done()` holds, polling; an error naming `what` after [`LIMIT`].
+fn wait_for(
+    what: &str,
+    start: std::time::Instant,
+    mut done: impl FnMut() -> Result<bool, String>,
+) -> Result<(), String> {
+    while !done()? {
+        if start.elapsed() > LIMIT {
+            return Err(format!("{what}: still waiting after {} s", LIMIT.as_secs()));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
+/// The resumed reference run: starts it, SIGKILLs its learner after [`KILL_AFTER_ROWS`]
+/// metrics rows, waits until its orphaned actors have exited on their own, then finishes it
+/// with `learner run --resume`.
+fn resumed_run(learner: &Path, actor: &Path, scratch: &Path) -> Result<(), String> {
+    let (name, flags) = RESUMED;
+    let dir = scratch.join(name);
+    let mut c = learner_run(learner, actor, scratch, name, flags);
+    c.stdout(Stdio::null()).stderr(Stdio::null());
+    let mut g = dtppo_tests::Guard(c.spawn().map_err(|e| format!("{name}: {}: {e}", learner.display()))?);
+    let metrics = dir.join("metrics.csv");
+    let start = std::time::Instant::now();
+    wait_for(&format!("{name}: {KILL_AFTER_ROWS} metrics rows"), start, || {
+        if let Some(status) = g.0.try_wait().map_err(|e| e.to_string())? {
+            return Err(format!("{name}: the learner ended ({status}) before it was killed"));
+        }
+        Ok(std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count().saturating_sub(1)) >= KILL_AFTER_ROWS)
+    })?;
+    let kids = dtppo_tests::children(g.0.id());
+    let _ = g.0.kill();
+    let _ = g.0.wait();
+    // The orphaned actors notice that their learner died and exit by themselves.
+    for pid in kids {
+        wait_for(&format!("{name}: actor {pid} to exit"), start, || {
+            Ok(!Path::new(&format!("/proc/{pid}")).exists()
+                || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|st| st.contains(") Z ")))
+        })?;
+    }
+    let mut r = Command::new(learner);
+    r.current_dir(dtppo_tests::repo_root())
+        .args(["run", "--quiet", "--actor-bin"])
+        .arg(actor)
+        .arg("--resume")
+        .arg(&dir)
+        .stdin(Stdio::null());
+    run(r, &format!("{name} (resumed)"))
 }
 
 fn record(bin_dir: &Path, out: &Path) -> Result<(), String> {
@@ -132,21 +212,18 @@ fn record(bin_dir: &Path, out: &Path) -> Result<(), String> {
     let _ = std::fs::remove_dir_all(&scratch);
     let mut digests: BTreeMap<String, String> = BTreeMap::new();
     for (name, flags) in RUNS {
-        let mut c = Command::new(&learner);
-        c.current_dir(dtppo_tests::repo_root())
-            .args(["run", "--quiet", "--run-id", name, "--runs-dir"])
-            .arg(&scratch)
-            .arg("--actor-bin")
-            .arg(&actor)
-            .args(flags)
-            .stdin(Stdio::null());
-        run(c, name)?;
+        run(learner_run(&learner, &actor, &scratch, name, flags), name)?;
         let dir = scratch.join(name);
         digests.insert(format!("{name}/metrics.csv"), digest(&stable_csv(&dir.join("metrics.csv"))?));
         digests.insert(format!("{name}/batches.csv"), digest(&stable_csv(&dir.join("batches.csv"))?));
         digests.insert(format!("{name}/checkpoint.json"), file_digest(&dir.join("checkpoint.json"))?);
         eprintln!("reference run {name}: done");
     }
+    resumed_run(&learner, &actor, &scratch)?;
+    let dir = scratch.join(RESUMED.0);
+    digests.insert(format!("{}/metrics.csv", RESUMED.0), digest(&stable_csv(&dir.join("metrics.csv"))?));
+    digests.insert(format!("{}/checkpoint.json", RESUMED.0), file_digest(&dir.join("checkpoint.json"))?);
+    eprintln!("reference run {}: done", RESUMED.0);
     let mut c = Command::new(&learner);
     c.current_dir(dtppo_tests::repo_root())
         .args(["sweep", "--spec", SWEEP_SPEC, "--preset", "reference", "--jobs", "1", "--out"])
