@@ -157,7 +157,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Render(a) => {
-            let task = common::config::Task::ALL
+            let task = common::task::Task::ALL
                 .into_iter()
                 .find(|t| t.name() == a.task)
                 .with_context(|| format!("unknown --task {}; allowed: reacher, double-pendulum", a.task))?;

@@ -8,8 +8,9 @@ use std::borrow::Cow;
 use std::fmt::Write as _;
 use std::path::Path;
 
-use common::config::{Resolved, Task};
+use common::config::Resolved;
 use common::policy::{FlatPolicy, MAX_ACT};
+use common::task::Task;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -1,6 +1,7 @@
 //! Builds the environment of a configured task.
 
-use common::config::{Dynamics, Task};
+use common::config::Dynamics;
+use common::task::Task;
 
 use crate::env::{Env, PhysicsStep, double_pendulum::DoublePendulum, reacher::Reacher};
 

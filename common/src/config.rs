@@ -6,52 +6,12 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+// Re-exported where callers found them before they moved down (below both this file and
+// `wire.rs`, which share them): a run configuration names its task and hashes itself.
+pub use crate::hash::fnv1a;
 use crate::hparams::{self, BaseHyperParams, HyperParams, Scheme};
+pub use crate::task::Task;
 use crate::wire::MAX_OBS;
-
-/// A task the actors can run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Hash)]
-#[serde(rename_all = "kebab-case")]
-pub enum Task {
-    /// Planar two-link arm reaching a random target (physics step 2 ms).
-    Reacher,
-    /// Inverted double pendulum on a cart (physics step 4 ms).
-    DoublePendulum,
-    /// A real (or emulated) UR5 reaching with joints 1 and 2 over RTDE (robot cycle 10 ms).
-    // kebab-case alone would spell it `ur-reacher2`; the preset and `name()` say `ur-reacher-2`.
-    #[serde(rename = "ur-reacher-2")]
-    UrReacher2,
-}
-
-impl Task {
-    /// Every task.
-    pub const ALL: [Task; 3] = [Task::Reacher, Task::DoublePendulum, Task::UrReacher2];
-
-    /// The name used in configs and flags.
-    pub fn name(self) -> &'static str {
-        match self {
-            Task::Reacher => "reacher",
-            Task::DoublePendulum => "double-pendulum",
-            Task::UrReacher2 => "ur-reacher-2",
-        }
-    }
-
-    /// Observation size.
-    pub fn obs_dim(self) -> usize {
-        match self {
-            Task::Reacher | Task::DoublePendulum => 9,
-            Task::UrReacher2 => 8,
-        }
-    }
-
-    /// Action size.
-    pub fn act_dim(self) -> usize {
-        match self {
-            Task::Reacher | Task::UrReacher2 => 2,
-            Task::DoublePendulum => 1,
-        }
-    }
-}
 
 /// What a time-limit cut-off means for the value target.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Hash)]
@@ -452,11 +412,6 @@ fn whole_ratio(a: f64, b: f64) -> Option<usize> {
     let r = a / b;
     let k = r.round();
     (k >= 1.0 && (r - k).abs() < 1e-9 * k.max(1.0)).then_some(k as usize)
-}
-
-/// FNV-1a, 64 bit.
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 /// Seed of actor `actor` in a run seeded `seed` (SplitMix64 of both, so actors differ).

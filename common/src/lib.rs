@@ -3,8 +3,10 @@
 //! settings, and the policy network's flat layout with its forward pass.
 pub mod audit;
 pub mod config;
+pub mod hash;
 pub mod hparams;
 pub mod kernel;
 pub mod policy;
+pub mod task;
 pub mod weights_log;
 pub mod wire;

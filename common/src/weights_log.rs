@@ -11,7 +11,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{self, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 
-use crate::config::fnv1a;
+use crate::hash::fnv1a;
 
 const MAGIC: u32 = 0x5754_4c31;
 

@@ -157,14 +157,14 @@ pub struct WeightsHeader {
     pub reserved: u32,
 }
 
-/// A task's number on the wire (its index in [`crate::config::Task::ALL`]).
-pub fn task_code(task: crate::config::Task) -> u32 {
-    crate::config::Task::ALL.iter().position(|&t| t == task).map_or(u32::MAX, |i| i as u32)
+/// A task's number on the wire (its index in [`crate::task::Task::ALL`]).
+pub fn task_code(task: crate::task::Task) -> u32 {
+    crate::task::Task::ALL.iter().position(|&t| t == task).map_or(u32::MAX, |i| i as u32)
 }
 
 /// The task of a wire number, if known.
-pub fn task_from_code(code: u32) -> Option<crate::config::Task> {
-    crate::config::Task::ALL.get(code as usize).copied()
+pub fn task_from_code(code: u32) -> Option<crate::task::Task> {
+    crate::task::Task::ALL.get(code as usize).copied()
 }
 
 /// Names of a run's services; every run's are under its own prefix, so runs side by
@@ -197,7 +197,7 @@ impl ServiceNames {
 /// (`dtppo_<fnv1a(run_id)>_`): runs never share an iceoryx2 domain, and what a killed run
 /// left behind can be found and removed by name.
 pub fn shm_prefix(run_id: &str) -> String {
-    format!("dtppo_{:016x}_", crate::config::fnv1a(run_id.as_bytes()))
+    format!("dtppo_{:016x}_", crate::hash::fnv1a(run_id.as_bytes()))
 }
 
 /// The iceoryx2 configuration of run `run_id`: defaults with the run's own prefix.
@@ -366,7 +366,7 @@ mod tests {
 
     #[test]
     fn task_codes_round_trip() {
-        for t in crate::config::Task::ALL {
+        for t in crate::task::Task::ALL {
             assert_eq!(task_from_code(task_code(t)), Some(t));
         }
         assert_eq!(task_from_code(99), None);

@@ -14,8 +14,9 @@ use std::time::Instant;
 
 use actor::rollout::Repeated;
 use actor::task::{EnvError, make};
-use common::config::{Dynamics, Task};
+use common::config::Dynamics;
 use common::policy::{FlatPolicy, PolicyShape};
+use common::task::Task;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

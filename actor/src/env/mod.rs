@@ -39,7 +39,8 @@ pub trait Env: Send {
 
 #[cfg(test)]
 mod tests {
-    use common::config::{Task, actor_seed};
+    use common::config::actor_seed;
+    use common::task::Task;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 

@@ -11,9 +11,9 @@
 //! ```
 
 use clap::Parser;
-use common::config::Task;
 use common::hparams::{BaseHyperParams, Scheme, scale};
 use common::policy::FlatPolicy;
+use common::task::Task;
 use learner::ppo::{Batch, Ppo, PpoConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -109,7 +109,7 @@ enum Cmd {
 
 /// FNV-1a 64 of `bytes`, as hex.
 fn digest(bytes: &[u8]) -> String {
-    format!("{:016x}", common::config::fnv1a(bytes))
+    format!("{:016x}", common::hash::fnv1a(bytes))
 }
 
 /// `path` as CSV with the columns that [`varies`] left out, as bytes.
