@@ -18,6 +18,8 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use serde::{Deserialize, Serialize};
+
 const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
 const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
 
@@ -106,8 +108,9 @@ pub fn share_digest(ts: &[crate::wire::Transition], bootstrap_obs: &[f32], obs_d
     d.finish(&bootstrap_obs[..obs_dim])
 }
 
-/// One share as its actor recorded it, just before sending.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// One share as its actor recorded it, just before sending: one JSON object per line of the
+/// sent log, its fields in this order, `digest` as 16 lowercase hex digits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SentShare {
     /// Policy version it was collected with.
     pub policy_version: u64,
@@ -127,7 +130,29 @@ pub struct SentShare {
     /// Episodes that ended inside the share, as the actor counted them.
     pub episodes: u64,
     /// [`ShareDigest`] of the share.
+    #[serde(with = "hex_u64")]
     pub digest: u64,
+}
+
+/// A `u64` as 16 lowercase hex digits in a JSON string (the digests read better as hex, and
+/// a JSON number above 2^53 would lose bits in most readers).
+mod hex_u64 {
+    use serde::{Deserialize, Deserializer, Serializer, de::Error};
+
+    pub fn serialize<S: Serializer>(x: &u64, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(&format_args!("{x:016x}"))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        let h = String::deserialize(d)?;
+        u64::from_str_radix(&h, 16).map_err(|_| D::Error::custom(format!("digest {h:?} is not hex")))
+    }
+}
+
+/// The sent log's stop line, `{"exit":"stopped"}`.
+#[derive(Serialize)]
+struct StopLine {
+    exit: &'static str,
 }
 
 /// One line of an actor's sent log.
@@ -143,24 +168,16 @@ pub enum SentLine {
 impl SentLine {
     /// The line as JSON (one object, no newline).
     pub fn to_json(&self) -> String {
-        match self {
-            SentLine::Share(s) => format!(
-                "{{\"policy_version\":{},\"first_index\":{},\"last_index\":{},\"len\":{},\"physics_steps\":{},\"discarded\":{},\"discarded_physics_steps\":{},\"episodes\":{},\"digest\":\"{:016x}\"}}",
-                s.policy_version,
-                s.first_index,
-                s.last_index,
-                s.len,
-                s.physics_steps,
-                s.discarded,
-                s.discarded_physics_steps,
-                s.episodes,
-                s.digest
-            ),
-            SentLine::Stopped => "{\"exit\":\"stopped\"}".to_owned(),
-        }
+        let json = match self {
+            SentLine::Share(s) => serde_json::to_string(s),
+            SentLine::Stopped => serde_json::to_string(&StopLine { exit: "stopped" }),
+        };
+        // Whole numbers and a string into a `String`: serde_json cannot fail here.
+        json.expect("a sent-log line should serialise")
     }
 
-    /// Parses one line; the error names the field that is missing or malformed.
+    /// Parses one line (fields it does not know are ignored); the error names the field that
+    /// is missing or malformed, or shows where in the line it is.
     pub fn parse(line: &str) -> Result<SentLine, String> {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| format!("not JSON ({e}): {line:?}"))?;
         if let Some(exit) = v.get("exit") {
@@ -169,31 +186,7 @@ impl SentLine {
                 _ => Err(format!("exit {exit}: allowed \"stopped\"")),
             };
         }
-        let n = |k: &str| {
-            v.get(k)
-                .and_then(serde_json::Value::as_u64)
-                .ok_or_else(|| format!("field {k} missing or not a whole number in {line:?}"))
-        };
-        let (policy_version, first_index, last_index, len) =
-            (n("policy_version")?, n("first_index")?, n("last_index")?, n("len")?);
-        let (physics_steps, discarded, discarded_physics_steps, episodes) =
-            (n("physics_steps")?, n("discarded")?, n("discarded_physics_steps")?, n("episodes")?);
-        let digest = v
-            .get("digest")
-            .and_then(serde_json::Value::as_str)
-            .and_then(|h| u64::from_str_radix(h, 16).ok())
-            .ok_or_else(|| format!("field digest missing or not hex in {line:?}"))?;
-        Ok(SentLine::Share(SentShare {
-            policy_version,
-            first_index,
-            last_index,
-            len,
-            physics_steps,
-            discarded,
-            discarded_physics_steps,
-            episodes,
-            digest,
-        }))
+        serde_json::from_str(line).map(SentLine::Share).map_err(|e| format!("{e} in {line:?}"))
     }
 }
 
@@ -355,6 +348,50 @@ mod tests {
         assert_eq!(d.finish(&[0.0; 3]), share_digest(&ts, &[0.0; 3], 3, 2));
     }
 
+    /// The sent-log line as `to_json` wrote it before serde did (a `format!`), kept here to
+    /// show serde writes the same bytes.
+    fn hand_written_json(line: &SentLine) -> String {
+        match line {
+            SentLine::Share(s) => format!(
+                "{{\"policy_version\":{},\"first_index\":{},\"last_index\":{},\"len\":{},\"physics_steps\":{},\"discarded\":{},\"discarded_physics_steps\":{},\"episodes\":{},\"digest\":\"{:016x}\"}}",
+                s.policy_version,
+                s.first_index,
+                s.last_index,
+                s.len,
+                s.physics_steps,
+                s.discarded,
+                s.discarded_physics_steps,
+                s.episodes,
+                s.digest
+            ),
+            SentLine::Stopped => "{\"exit\":\"stopped\"}".to_owned(),
+        }
+    }
+
+    #[test]
+    fn serde_writes_the_bytes_the_hand_written_json_wrote() {
+        let mut lines = vec![SentLine::Stopped];
+        for (i, x) in [0, 1, 9, 10, 0xab, 1 << 53, (1 << 53) + 1, u64::MAX - 1, u64::MAX].into_iter().enumerate() {
+            let y = x.rotate_left(i as u32 * 7);
+            lines.push(SentLine::Share(SentShare {
+                policy_version: x,
+                first_index: y,
+                last_index: x ^ y,
+                len: x / 3,
+                physics_steps: y / 7,
+                discarded: x.wrapping_add(y),
+                discarded_physics_steps: x.wrapping_mul(3),
+                episodes: y % 1000,
+                digest: x ^ 0x0000_0f00_0000_00ff,
+            }));
+        }
+        for line in &lines {
+            let old = hand_written_json(line);
+            assert_eq!(line.to_json(), old, "the same bytes");
+            assert_eq!(SentLine::parse(&old), Ok(*line), "and read back");
+        }
+    }
+
     #[test]
     fn sent_log_round_trips_and_names_bad_fields() {
         let dir =
@@ -386,7 +423,9 @@ mod tests {
         let err = SentLine::parse("{\"policy_version\":1}").expect_err("incomplete");
         assert!(err.contains("first_index"), "{err}");
         let err = SentLine::parse(&SentLine::Share(s).to_json().replace("\"len\":10", "\"len\":-1")).expect_err("bad");
-        assert!(err.contains("len"), "{err}");
+        assert!(err.contains("-1") && err.contains("expected u64") && err.contains("\\\"len\\\":-1"), "{err}");
+        let err = SentLine::parse(&SentLine::Share(s).to_json().replace("deadbeef", "nothex!!")).expect_err("bad");
+        assert!(err.contains("digest") && err.contains("not hex"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
