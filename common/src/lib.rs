@@ -1,6 +1,7 @@
 //! What the dtppo actor and learner must agree on: configuration and its validation,
 //! the δt-aware hyper-parameter rule, the shared-memory wire types and service
 //! settings, and the policy network's flat layout with its forward pass.
+pub mod atomic;
 pub mod audit;
 pub mod config;
 pub mod hash;

@@ -1,26 +1,12 @@
 //! Checkpoints and atomic file writes (temporary file, fsync, rename).
 
-use std::io::Write;
 use std::path::Path;
 
 pub use common::policy::PolicyCheckpoint as Checkpoint;
 
 /// Writes `bytes` to `path` atomically: a reader sees the old file or the whole new one.
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension(format!("tmp.{}", std::process::id()));
-    {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path)?;
-    if let Some(dir) = path.parent() {
-        // Make the rename itself durable.
-        if let Ok(d) = std::fs::File::open(dir) {
-            let _ = d.sync_all();
-        }
-    }
-    Ok(())
+    common::atomic::write_bytes_atomic(path, bytes)
 }
 
 /// Writes a checkpoint as JSON, atomically.

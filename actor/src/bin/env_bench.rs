@@ -14,6 +14,7 @@ use std::time::Instant;
 
 use actor::rollout::Repeated;
 use actor::task::{EnvError, make};
+use common::atomic::write_bytes_atomic;
 use common::config::Dynamics;
 use common::policy::{FlatPolicy, PolicyShape};
 use common::task::Task;
@@ -100,8 +101,8 @@ fn main() -> ExitCode {
     eprint!("{md}");
     println!("{json}");
     if let Err(e) = std::fs::create_dir_all(&out)
-        .and_then(|()| std::fs::write(out.join("env_bench.json"), format!("{json:#}\n")))
-        .and_then(|()| std::fs::write(out.join("env_bench.md"), &md))
+        .and_then(|()| write_bytes_atomic(&out.join("env_bench.json"), format!("{json:#}\n").as_bytes()))
+        .and_then(|()| write_bytes_atomic(&out.join("env_bench.md"), md.as_bytes()))
     {
         eprintln!("error: cannot write results to {}: {e}", out.display());
         return ExitCode::from(2);

@@ -16,12 +16,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use common::atomic::write_bytes_atomic;
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape};
 use common::wire::{Ipc, Transition};
 use dtppo_tests::transport::{self, BenchHeader};
 use dtppo_tests::{arg, bench_report};
 use iceoryx2::prelude::*;
-use learner::checkpoint::write_bytes_atomic;
 use serde_json::{Value, json};
 
 const DTS: [f64; 6] = [2.0, 4.0, 8.0, 16.0, 32.0, 64.0];

@@ -245,7 +245,7 @@ fn record(bin_dir: &Path, out: &Path) -> Result<(), String> {
         "digests": digests,
     });
     let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())? + "\n";
-    learner::checkpoint::write_bytes_atomic(out, text.as_bytes()).map_err(|e| format!("{}: {e}", out.display()))?;
+    common::atomic::write_bytes_atomic(out, text.as_bytes()).map_err(|e| format!("{}: {e}", out.display()))?;
     let _ = std::fs::remove_dir_all(&scratch);
     eprintln!("wrote {} ({} digests)", out.display(), digests.len());
     Ok(())
