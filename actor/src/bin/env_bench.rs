@@ -35,33 +35,44 @@ struct Figure {
     runs: Vec<f64>,
 }
 
+/// Which mechanical models to measure.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Models {
+    /// The geometry of `environments.md`.
+    Geometry,
+    /// What PyBullet simulates for the paper.
+    Pybullet,
+    /// Both, geometry first.
+    Both,
+}
+
+/// Physics steps per second of each simulated task, one core.
+#[derive(clap::Parser)]
+#[command(name = "env_bench")]
+struct Flags {
+    /// A short pass: S = 2 s unless `--seconds` is given.
+    #[arg(long)]
+    quick: bool,
+    /// Seconds per figure S, split over five runs [default: 10, 2 with --quick].
+    #[arg(long, value_name = "S")]
+    seconds: Option<f64>,
+    /// Mechanical models to measure.
+    #[arg(long, value_enum, default_value = "both")]
+    dynamics: Models,
+    /// Folder for env_bench.json and env_bench.md.
+    #[arg(long, value_name = "DIR", default_value = "target/bench")]
+    out: PathBuf,
+}
+
 fn main() -> ExitCode {
-    let mut seconds = 10.0f64;
-    let mut models = vec![Dynamics::Geometry, Dynamics::Pybullet];
-    let mut out = PathBuf::from("target/bench");
-    let mut args = std::env::args().skip(1);
-    while let Some(a) = args.next() {
-        if a == "--quick" {
-            seconds = 2.0;
-            continue;
-        }
-        match (a.as_str(), args.next()) {
-            ("--seconds", Some(v)) => match v.parse() {
-                Ok(s) => seconds = s,
-                Err(_) => return usage(&format!("--seconds takes a number, got {v}")),
-            },
-            ("--out", Some(v)) => out = PathBuf::from(v),
-            ("--dynamics", Some(v)) => {
-                models = match v.as_str() {
-                    "geometry" => vec![Dynamics::Geometry],
-                    "pybullet" => vec![Dynamics::Pybullet],
-                    "both" => vec![Dynamics::Geometry, Dynamics::Pybullet],
-                    _ => return usage(&format!("--dynamics takes geometry, pybullet or both, got {v}")),
-                }
-            }
-            _ => return usage(&format!("unknown argument {a}")),
-        }
-    }
+    let flags = <Flags as clap::Parser>::parse();
+    let seconds = flags.seconds.unwrap_or(if flags.quick { 2.0 } else { 10.0 });
+    let models = match flags.dynamics {
+        Models::Geometry => vec![Dynamics::Geometry],
+        Models::Pybullet => vec![Dynamics::Pybullet],
+        Models::Both => vec![Dynamics::Geometry, Dynamics::Pybullet],
+    };
+    let out = flags.out;
     let mut figures = Vec::new();
     for (task, dt, k, limit) in CASES {
         for (&dynamics, with_policy) in models.iter().flat_map(|d| [(d, false), (d, true)]) {
@@ -109,11 +120,6 @@ fn main() -> ExitCode {
     }
     eprintln!("wrote {}", out.join("env_bench.json").display());
     ExitCode::SUCCESS
-}
-
-fn usage(why: &str) -> ExitCode {
-    eprintln!("error: {why}\nusage: env_bench [--quick] [--seconds S] [--dynamics geometry|pybullet|both] [--out DIR]");
-    ExitCode::from(2)
 }
 
 /// One measured setting.

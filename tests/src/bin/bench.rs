@@ -5,7 +5,8 @@
 //! (`tests/src/bench_report.rs`). Each figure is a median over repetitions with min and max;
 //! no speed is a pass/fail threshold.
 //!
-//! `dtppo-bench [--quick] [--no-full-run]` measures; `dtppo-bench --render-only` only
+//! `dtppo-bench [--quick] [--no-full-run] [--stage NAME]...` measures (`--stage`: only those
+//! stages, printed and not written); `dtppo-bench --render-only` only
 //! regenerates the documents from the committed `bench/results.json`.
 //!
 //! Stage binaries: `env_bench` (actor crate) and `learner_bench` (learner crate) are run
@@ -19,8 +20,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use common::atomic::write_bytes_atomic;
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape};
 use common::wire::{Ipc, Transition};
+use dtppo_tests::bench_report;
 use dtppo_tests::transport::{self, BenchHeader};
-use dtppo_tests::{arg, bench_report};
 use iceoryx2::prelude::*;
 use serde_json::{Value, json};
 
@@ -495,58 +496,169 @@ fn render(root: &Path, results: &Value) -> Result<(), String> {
     Ok(())
 }
 
-fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().collect();
-    if let Some(role) = arg(&args, "--role") {
-        let tag = arg(&args, "--tag").expect("--tag");
-        let reps: usize = arg(&args, "--reps").and_then(|s| s.parse().ok()).expect("--reps");
-        let len: usize = arg(&args, "--len").and_then(|s| s.parse().ok()).expect("--len");
-        match role.as_str() {
-            "transport-pub" => transport_publisher(&tag, len, reps),
-            "weights-sub" => {
-                weights_subscriber(&tag, arg(&args, "--id").and_then(|s| s.parse().ok()).unwrap_or(0), reps, len)
-            }
-            other => panic!("unknown role {other}"),
-        }
-        return ExitCode::SUCCESS;
+/// The stages `--stage` may name.
+const STAGES: [&str; 6] = ["env", "inference", "transport", "learner", "broadcast", "e2e"];
+
+/// `dtppo-bench`'s flags; `--role` and the flags after it are the child roles this binary
+/// re-executes itself in (hidden).
+#[derive(clap::Parser)]
+#[command(
+    name = "dtppo-bench",
+    about = "Measure every stage and end to end; write bench/results.json and the documents"
+)]
+struct Flags {
+    /// A short pass (fewer repetitions, no 10 M-step run).
+    #[arg(long)]
+    quick: bool,
+    /// Skip the full 10 M-step run.
+    #[arg(long)]
+    no_full_run: bool,
+    /// Regenerate the documents from the committed bench/results.json, measuring nothing.
+    #[arg(long)]
+    render_only: bool,
+    /// Measure only this stage (repeatable); the results are printed, never written.
+    #[arg(long = "stage", value_name = "NAME", value_parser = clap::builder::PossibleValuesParser::new(STAGES))]
+    only: Vec<String>,
+    /// Child role: transport-pub or weights-sub.
+    #[arg(long, hide = true)]
+    role: Option<String>,
+    /// Child role: the service tag.
+    #[arg(long, hide = true)]
+    tag: Option<String>,
+    /// Child role: repetitions.
+    #[arg(long, hide = true)]
+    reps: Option<usize>,
+    /// Child role: transitions or weights per message.
+    #[arg(long, hide = true)]
+    len: Option<usize>,
+    /// Child role: the subscriber's id.
+    #[arg(long, hide = true, default_value_t = 0)]
+    id: usize,
+}
+
+/// Runs child role `role` of [`Flags`].
+fn child_role(role: &str, flags: &Flags) {
+    let tag = flags.tag.as_deref().expect("--tag");
+    let reps = flags.reps.expect("--reps");
+    let len = flags.len.expect("--len");
+    match role {
+        "transport-pub" => transport_publisher(tag, len, reps),
+        "weights-sub" => weights_subscriber(tag, flags.id, reps, len),
+        other => panic!("unknown role {other}"),
     }
-    const STAGES: [&str; 6] = ["env", "inference", "transport", "learner", "broadcast", "e2e"];
-    let usage = "usage: dtppo-bench [--quick] [--no-full-run] [--render-only] [--stage NAME]...";
-    let mut only: Vec<String> = Vec::new();
-    let mut rest = args[1..].iter();
-    while let Some(a) = rest.next() {
-        match a.as_str() {
-            "--quick" | "--no-full-run" | "--render-only" => {}
-            "--stage" => match rest.next() {
-                Some(name) if STAGES.contains(&name.as_str()) => only.push(name.clone()),
-                other => {
-                    eprintln!("error: --stage takes one of {}, got {other:?}\n{usage}", STAGES.join(", "));
-                    return ExitCode::from(2);
-                }
-            },
-            _ => {
-                eprintln!("error: unknown argument {a}\n{usage}");
-                return ExitCode::from(2);
-            }
+}
+
+/// `--render-only`: the documents from the committed `out_json`.
+fn render_only(root: &Path, out_json: &Path) -> ExitCode {
+    let results = std::fs::read_to_string(out_json)
+        .map_err(|e| format!("cannot read {}: {e}", out_json.display()))
+        .and_then(|t| serde_json::from_str(&t).map_err(|e| format!("{}: {e}", out_json.display())));
+    match results.and_then(|r: Value| render(root, &r)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
         }
+    }
+}
+
+/// Where a pass runs and how much it repeats.
+struct Pass {
+    root: PathBuf,
+    self_exe: PathBuf,
+    bin_dir: PathBuf,
+    quick: bool,
+    reps: usize,
+    git_hash: String,
+    dirty: Option<bool>,
+    load_start: Option<f64>,
+}
+
+impl Pass {
+    /// The arguments of a stage binary: `--quick` in a quick pass.
+    fn stage_args(&self) -> &'static [&'static str] {
+        if self.quick { &["--quick"] } else { &[] }
+    }
+
+    /// A partial pass over the stages `only`, for a quick comparison: printed, never written
+    /// over the results.
+    fn partial(&self, only: &[String]) -> ExitCode {
+        let mut out = serde_json::Map::new();
+        for name in only {
+            let v = match name.as_str() {
+                "env" => stage_binary(&self.bin_dir.join("env_bench"), self.stage_args()),
+                "inference" => bench_inference(if self.quick { 3 } else { 7 }),
+                "transport" => bench_transport(&self.self_exe, self.reps),
+                "learner" => stage_binary(&self.bin_dir.join("learner_bench"), self.stage_args()),
+                "kernel" => stage_binary(&self.bin_dir.join("kernel_bench"), self.stage_args()),
+                "broadcast" => bench_broadcast(&self.self_exe, self.reps),
+                _ => bench_e2e(&self.bin_dir, &self.root, self.quick),
+            };
+            out.insert(name.clone(), v);
+        }
+        out.insert("git_hash".into(), json!(self.git_hash));
+        out.insert("git_dirty".into(), json!(self.dirty));
+        out.insert("load_average_start".into(), json!(self.load_start));
+        println!("{}", serde_json::to_string_pretty(&Value::Object(out)).expect("json"));
+        ExitCode::SUCCESS
+    }
+
+    /// Every stage, then the full run when `full`: the results JSON.
+    fn measure(&self, full: bool) -> Value {
+        let (bin_dir, root, quick) = (&self.bin_dir, &self.root, self.quick);
+        eprintln!("bench: environments");
+        let env = stage_binary(&bin_dir.join("env_bench"), self.stage_args());
+        eprintln!("bench: inference");
+        let inference = bench_inference(if quick { 3 } else { 7 });
+        eprintln!("bench: transport");
+        let transport = bench_transport(&self.self_exe, self.reps);
+        eprintln!("bench: learner");
+        let learner = stage_binary(&bin_dir.join("learner_bench"), self.stage_args());
+        eprintln!("bench: canonical kernel against gemm");
+        let kernel = stage_binary(&bin_dir.join("kernel_bench"), self.stage_args());
+        eprintln!("bench: weight broadcast");
+        let broadcast = bench_broadcast(&self.self_exe, self.reps);
+        eprintln!("bench: end to end");
+        let e2e = bench_e2e(bin_dir, root, quick);
+        let full_run = if full {
+            eprintln!("bench: full 10 M-step run");
+            full_run(bin_dir, root)
+        } else {
+            json!({"skipped": true})
+        };
+        json!({
+            "git_hash": self.git_hash,
+            "git_dirty": self.dirty,
+            "cpu_model": cpu_model(),
+            "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+            "load_average_start": self.load_start,
+            "load_average_end": load_average(),
+            "quick": quick,
+            "env": env,
+            "inference": inference,
+            "transport": transport,
+            "learner": learner,
+            "kernel": kernel,
+            "broadcast": broadcast,
+            "end_to_end": e2e,
+            "full_run": full_run,
+        })
+    }
+}
+
+fn main() -> ExitCode {
+    let flags = <Flags as clap::Parser>::parse();
+    if let Some(role) = &flags.role {
+        child_role(role, &flags);
+        return ExitCode::SUCCESS;
     }
     let root: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repo root").to_owned();
     let out_json = root.join("bench/results.json");
-    if args.iter().any(|a| a == "--render-only") {
-        // Regenerate the documents from the committed results, measuring nothing.
-        let results = std::fs::read_to_string(&out_json)
-            .map_err(|e| format!("cannot read {}: {e}", out_json.display()))
-            .and_then(|t| serde_json::from_str(&t).map_err(|e| format!("{}: {e}", out_json.display())));
-        return match results.and_then(|r: Value| render(&root, &r)) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::from(2)
-            }
-        };
+    if flags.render_only {
+        return render_only(&root, &out_json);
     }
-    let quick = args.iter().any(|a| a == "--quick");
-    let full = !quick && !args.iter().any(|a| a == "--no-full-run");
+    let quick = flags.quick;
+    let full = !quick && !flags.no_full_run;
     let self_exe = std::env::current_exe().expect("own path");
     let bin_dir: PathBuf = self_exe.parent().expect("bin dir").to_owned();
     let reps = if quick { 20 } else { 100 };
@@ -554,71 +666,17 @@ fn main() -> ExitCode {
     let git_hash = git(&root, &["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into());
     let dirty = git_dirty(&root);
     let load_start = load_average();
-    if !only.is_empty() {
-        // A partial pass for a quick comparison: printed, never written over the results.
-        let mut out = serde_json::Map::new();
-        for name in &only {
-            let v = match name.as_str() {
-                "env" => stage_binary(&bin_dir.join("env_bench"), if quick { &["--quick"] } else { &[] }),
-                "inference" => bench_inference(if quick { 3 } else { 7 }),
-                "transport" => bench_transport(&self_exe, reps),
-                "learner" => stage_binary(&bin_dir.join("learner_bench"), if quick { &["--quick"] } else { &[] }),
-                "kernel" => stage_binary(&bin_dir.join("kernel_bench"), if quick { &["--quick"] } else { &[] }),
-                "broadcast" => bench_broadcast(&self_exe, reps),
-                _ => bench_e2e(&bin_dir, &root, quick),
-            };
-            out.insert(name.clone(), v);
-        }
-        out.insert("git_hash".into(), json!(git_hash));
-        out.insert("git_dirty".into(), json!(dirty));
-        out.insert("load_average_start".into(), json!(load_start));
-        println!("{}", serde_json::to_string_pretty(&Value::Object(out)).expect("json"));
-        return ExitCode::SUCCESS;
+    let pass = Pass { root, self_exe, bin_dir, quick, reps, git_hash, dirty, load_start };
+    if !flags.only.is_empty() {
+        return pass.partial(&flags.only);
     }
-
-    eprintln!("bench: environments");
-    let env = stage_binary(&bin_dir.join("env_bench"), if quick { &["--quick"] } else { &[] });
-    eprintln!("bench: inference");
-    let inference = bench_inference(if quick { 3 } else { 7 });
-    eprintln!("bench: transport");
-    let transport = bench_transport(&self_exe, reps);
-    eprintln!("bench: learner");
-    let learner = stage_binary(&bin_dir.join("learner_bench"), if quick { &["--quick"] } else { &[] });
-    eprintln!("bench: canonical kernel against gemm");
-    let kernel = stage_binary(&bin_dir.join("kernel_bench"), if quick { &["--quick"] } else { &[] });
-    eprintln!("bench: weight broadcast");
-    let broadcast = bench_broadcast(&self_exe, reps);
-    eprintln!("bench: end to end");
-    let e2e = bench_e2e(&bin_dir, &root, quick);
-    let full_run = if full {
-        eprintln!("bench: full 10 M-step run");
-        full_run(&bin_dir, &root)
-    } else {
-        json!({"skipped": true})
-    };
-    let results = json!({
-        "git_hash": git_hash,
-        "git_dirty": dirty,
-        "cpu_model": cpu_model(),
-        "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
-        "load_average_start": load_start,
-        "load_average_end": load_average(),
-        "quick": quick,
-        "env": env,
-        "inference": inference,
-        "transport": transport,
-        "learner": learner,
-        "kernel": kernel,
-        "broadcast": broadcast,
-        "end_to_end": e2e,
-        "full_run": full_run,
-    });
-    let _ = std::fs::create_dir_all(root.join("bench"));
+    let results = pass.measure(full);
+    let _ = std::fs::create_dir_all(pass.root.join("bench"));
     if let Err(e) = write_bytes_atomic(&out_json, serde_json::to_string_pretty(&results).expect("json").as_bytes()) {
         eprintln!("error: cannot write {}: {e}", out_json.display());
         return ExitCode::from(2);
     }
-    match render(&root, &results) {
+    match render(&pass.root, &results) {
         Ok(()) => {
             println!("{}", bench_report::benchmarks_md(&results));
             ExitCode::SUCCESS

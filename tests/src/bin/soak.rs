@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dtppo_tests::{arg, audit_run, children};
+use dtppo_tests::{audit_run, children};
 
 /// A tiny deterministic generator for kill times and victims (xorshift64*).
 struct Rng(u64);
@@ -33,9 +33,17 @@ fn spawn(bin_dir: &Path, root: &Path, args: &[String], log: &Path) -> Child {
         .expect("learner should start")
 }
 
+/// `dtppo-soak`'s flags.
+#[derive(clap::Parser)]
+#[command(name = "dtppo-soak", about = "Train while killing actors and once the learner; audit what was trained on")]
+struct Flags {
+    /// How long to train and kill, in seconds.
+    #[arg(long, default_value_t = 300.0)]
+    seconds: f64,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let seconds: f64 = arg(&args, "--seconds").and_then(|s| s.parse().ok()).unwrap_or(300.0);
+    let seconds = <Flags as clap::Parser>::parse().seconds;
     let exe = std::env::current_exe().expect("own path");
     let bin_dir: PathBuf = exe.parent().expect("bin dir").to_owned();
     let root: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("root").to_owned();
