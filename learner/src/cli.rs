@@ -348,18 +348,7 @@ struct HparamsArgs {
 
 /// Parses flags, sets up logging and runs the chosen command.
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
-    match dispatch(cli) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    common::binary::main(Cli::parse, dispatch)
 }
 
 fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
