@@ -8,10 +8,14 @@ use common::audit::{SentLine, SentLog, SentShare, ShareDigest};
 use common::config::{Protocol, Resolved, RunConfig, actor_seed};
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape, gaussian_log_prob};
 use common::wire::{
-    self, Capacity, FLAG_TERMINATED, FLAG_TRUNCATED, MAX_OBS, RolloutHeader, ServiceNames, Transition,
+    self, Capacity, FLAG_TERMINATED, FLAG_TRUNCATED, Ipc, MAX_OBS, RolloutHeader, ServiceNames, Transition,
     WEIGHTS_FLAG_STOP, WIRE_VERSION, WeightsHeader,
 };
-use iceoryx2::prelude::BackpressureStrategy;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{BackpressureStrategy, Node};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -294,122 +298,223 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     let mut noise_rng = ChaCha8Rng::seed_from_u64(seed);
     noise_rng.set_stream(1);
     let environment = env::make(cfg.task, cfg.physics_dt_ms as f32 / 1000.0, cfg.dynamics)?;
-    let mut stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, env_rng);
+    let stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, env_rng);
     let zeros = vec![0f32; shape.flat_len()];
     let policy = FlatPolicy::new(shape, zeros).ok_or_else(|| ActorError::Mismatch("policy shape".into()))?;
-    let mut sampler = Sampler::new(policy, noise_rng);
+    let sampler = Sampler::new(policy, noise_rng);
 
-    let names = ServiceNames::new(&args.run_id);
-    let cap = Capacity { actors: cfg.actors };
-    let node = wire::node(&args.run_id, &format!("dtppo-actor-{}", args.actor_id))?;
-    let rollout = wire::rollout_service(&node, &names, cap)?;
-    let publisher = rollout
-        .publisher_builder()
-        .initial_max_slice_len(share)
-        .max_loaned_samples(1)
-        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-        .create()
-        .map_err(|e| ipc("rollout publisher")(&e))?;
-    let rollout_ready = wire::event_service(&node, &names.rollout_ready, cap)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| ipc("rollout notifier")(&e))?;
-    let weights = wire::weights_service(&node, &names, cap)?;
-    let weights_sub = weights.subscriber_builder().create().map_err(|e| ipc("weights subscriber")(&e))?;
-    let weights_ready = wire::event_service(&node, &names.weights_ready, cap)?
-        .listener_builder()
-        .create()
-        .map_err(|e| ipc("weights listener")(&e))?;
+    let ports = Ports::open(args, cfg.actors, share)?;
     tracing::info!(actor = args.actor_id, share, seed, "actor attached");
 
     let incarnation = incarnation_id();
-    let mut sent_log = SentLog::create(&args.run_dir, args.actor_id, incarnation).map_err(|source| {
+    let sent_log = SentLog::create(&args.run_dir, args.actor_id, incarnation).map_err(|source| {
         ActorError::SentLog { path: common::audit::sent_path(&args.run_dir, args.actor_id, incarnation), source }
     })?;
-    let mut record = |line: SentLine| {
-        sent_log.write(&line).map_err(|source| ActorError::SentLog { path: sent_log.path().to_owned(), source })
+    let mut a = Actor {
+        args,
+        r: &r,
+        share,
+        incarnation,
+        stepper,
+        sampler,
+        sent_log,
+        stats: SendStats::default(),
+        version: 0,
+        next_index: 0,
     };
-    let mut stats = SendStats::default();
-    let mut version = 0u64;
-    let mut next_index = 0u64;
     if args.replay_until > 0 {
-        version = replay(args, &r, &mut stepper, &mut sampler, &mut next_index)?;
+        a.version = replay(args, &r, &mut a.stepper, &mut a.sampler, &mut a.next_index)?;
     }
     let parent = std::os::unix::process::parent_id();
     loop {
         // Wait for weights newer than the ones the last share used.
+        match ports.await_weights(args, &r, &mut a.sampler, a.version, parent)? {
+            Awaited::Newer(v) => a.version = v,
+            Awaited::Stop => {
+                a.report();
+                a.record(SentLine::Stopped)?;
+                return Ok(ActorExit::Stopped);
+            }
+            Awaited::Interrupted => {
+                a.report();
+                return Ok(ActorExit::Interrupted);
+            }
+            Awaited::Orphaned(waited) => {
+                a.report();
+                return Err(ActorError::LearnerGone(waited));
+            }
+        }
+        a.send_share(&ports)?;
+    }
+}
+
+/// The actor's iceoryx2 ports and the services behind them. The fields drop in declaration
+/// order (the weights listener first, the node last), as `run`'s locals did when it opened
+/// them itself.
+struct Ports {
+    weights_ready: Listener<Ipc>,
+    weights_sub: Subscriber<Ipc, [f32], WeightsHeader>,
+    _weights: wire::WeightsService,
+    rollout_ready: Notifier<Ipc>,
+    publisher: Publisher<Ipc, [Transition], RolloutHeader>,
+    _rollout: wire::RolloutService,
+    node: Node<Ipc>,
+}
+
+/// How the wait for new weights ended.
+enum Awaited {
+    /// Weights of this version are in the policy.
+    Newer(u64),
+    /// The learner said the run is over.
+    Stop,
+    /// SIGINT/SIGTERM.
+    Interrupted,
+    /// The learner that launched this actor is gone (we were re-parented) after this long.
+    Orphaned(Duration),
+}
+
+impl Ports {
+    /// Opens the run's rollout and weights services and this actor's ports on them.
+    fn open(args: &ActorArgs, actors: usize, share: usize) -> Result<Ports, ActorError> {
+        let names = ServiceNames::new(&args.run_id);
+        let cap = Capacity { actors };
+        let node = wire::node(&args.run_id, &format!("dtppo-actor-{}", args.actor_id))?;
+        let rollout = wire::rollout_service(&node, &names, cap)?;
+        let publisher = rollout
+            .publisher_builder()
+            .initial_max_slice_len(share)
+            .max_loaned_samples(1)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .create()
+            .map_err(|e| ipc("rollout publisher")(&e))?;
+        let rollout_ready = wire::event_service(&node, &names.rollout_ready, cap)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("rollout notifier")(&e))?;
+        let weights = wire::weights_service(&node, &names, cap)?;
+        let weights_sub = weights.subscriber_builder().create().map_err(|e| ipc("weights subscriber")(&e))?;
+        let weights_ready = wire::event_service(&node, &names.weights_ready, cap)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc("weights listener")(&e))?;
+        Ok(Ports { weights_ready, weights_sub, _weights: weights, rollout_ready, publisher, _rollout: rollout, node })
+    }
+
+    /// Waits for weights newer than `version` (the ones the last share used) and puts them
+    /// into `sampler`'s policy; gives up after `args.learner_timeout`, or when the learner
+    /// that launched this actor (`parent`) is gone and `args.exit_with_parent` says to stop.
+    fn await_weights(
+        &self,
+        args: &ActorArgs,
+        r: &Resolved,
+        sampler: &mut Sampler,
+        version: u64,
+        parent: u32,
+    ) -> Result<Awaited, ActorError> {
         let waited = Instant::now();
         loop {
             let mut newest = None;
-            while let Some(sample) = weights_sub.receive().map_err(|e| ipc("weights receive")(&e))? {
+            while let Some(sample) = self.weights_sub.receive().map_err(|e| ipc("weights receive")(&e))? {
                 let h = *sample.user_header();
-                if let Some(diff) = attach_mismatch(&h, &r) {
+                if let Some(diff) = attach_mismatch(&h, r) {
                     return Err(ActorError::Mismatch(diff));
                 }
                 if h.flags & WEIGHTS_FLAG_STOP != 0 {
-                    stats.report(args.actor_id, stepper.nonfinite_resets());
-                    record(SentLine::Stopped)?;
-                    return Ok(ActorExit::Stopped);
+                    return Ok(Awaited::Stop);
                 }
                 if h.version > version {
                     if !sampler.policy_mut().set_weights(sample.payload()) {
                         return Err(ActorError::Mismatch(format!(
                             "{} weights, expected {}",
                             sample.payload().len(),
-                            shape.flat_len()
+                            PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim }.flat_len()
                         )));
                     }
                     newest = Some(h.version);
                 }
             }
             if let Some(v) = newest {
-                version = v;
-                break;
+                return Ok(Awaited::Newer(v));
             }
-            if node.wait(Duration::ZERO).is_err() {
-                stats.report(args.actor_id, stepper.nonfinite_resets());
-                return Ok(ActorExit::Interrupted);
+            if self.node.wait(Duration::ZERO).is_err() {
+                return Ok(Awaited::Interrupted);
             }
             if args.exit_with_parent && std::os::unix::process::parent_id() != parent {
                 // The learner that launched us is gone (we were re-parented): stop.
-                stats.report(args.actor_id, stepper.nonfinite_resets());
-                return Err(ActorError::LearnerGone(waited.elapsed()));
+                return Ok(Awaited::Orphaned(waited.elapsed()));
             }
             if waited.elapsed() > args.learner_timeout {
                 return Err(ActorError::LearnerGone(args.learner_timeout));
             }
             // The timeout bounds the cost of a notification sent before this listener existed.
             // A signal interrupts the wait with an error; the next turn's check handles it.
-            let _ = weights_ready.timed_wait(|_| {}, Duration::from_millis(50));
+            let _ = self.weights_ready.timed_wait(|_| {}, Duration::from_millis(50));
         }
+    }
+}
 
-        let mut sample = publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
+/// What a simulated actor carries from share to share.
+struct Actor<'a> {
+    args: &'a ActorArgs,
+    r: &'a Resolved,
+    /// Transitions per share.
+    share: usize,
+    /// This process's [`incarnation_id`].
+    incarnation: u64,
+    stepper: Repeated<Box<dyn crate::env::Env>>,
+    sampler: Sampler,
+    sent_log: SentLog,
+    stats: SendStats,
+    /// Policy version of the weights in `sampler`.
+    version: u64,
+    /// Index of the next transition.
+    next_index: u64,
+}
+
+impl Actor<'_> {
+    /// Appends `line` to the sent log.
+    fn record(&mut self, line: SentLine) -> Result<(), ActorError> {
+        self.sent_log
+            .write(&line)
+            .map_err(|source| ActorError::SentLog { path: self.sent_log.path().to_owned(), source })
+    }
+
+    /// Logs what this actor sent.
+    fn report(&self) {
+        self.stats.report(self.args.actor_id, self.stepper.nonfinite_resets());
+    }
+
+    /// Collects one share with the current weights straight into a loaned sample, records
+    /// it in the sent log, sends it and tells the learner.
+    fn send_share(&mut self, ports: &Ports) -> Result<(), ActorError> {
+        let (r, share) = (self.r, self.share);
+        let mut sample = ports.publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
         let mut header = RolloutHeader {
             wire_version: WIRE_VERSION,
-            actor_id: args.actor_id as u32,
+            actor_id: self.args.actor_id as u32,
             config_hash: r.config_hash,
-            policy_version: version,
+            policy_version: self.version,
             len: share as u32,
             obs_dim: r.obs_dim as u32,
             act_dim: r.act_dim as u32,
-            incarnation,
+            incarnation: self.incarnation,
             ..RolloutHeader::default()
         };
-        let first_index = next_index;
+        let first_index = self.next_index;
         let w = collect_share(
-            &mut stepper,
-            &mut sampler,
-            &r,
-            &mut next_index,
+            &mut self.stepper,
+            &mut self.sampler,
+            r,
+            &mut self.next_index,
             &mut header,
             sample.payload_mut().iter_mut(),
         );
         *sample.user_header_mut() = header;
         // Recorded before sending: a share the learner may train on is always on record.
-        record(SentLine::Share(SentShare {
-            policy_version: version,
+        self.record(SentLine::Share(SentShare {
+            policy_version: self.version,
             first_index,
-            last_index: next_index - 1,
+            last_index: self.next_index - 1,
             len: share as u64,
             physics_steps: w.physics_steps,
             discarded: header.discarded_transitions,
@@ -417,17 +522,18 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
             episodes: u64::from(header.episodes),
             digest: w.digest.finish(&header.bootstrap_obs[..r.obs_dim]),
         }))?;
-        // SAFETY: the loop above wrote every element of the slice.
+        // SAFETY: `collect_share` above wrote every element of the slice.
         let sample = unsafe { sample.assume_init() };
         let delivered = sample.send().map_err(|e| ipc("rollout send")(&e))?;
-        rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
-        stats.shares += 1;
-        stats.transitions += share as u64;
+        ports.rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
+        self.stats.shares += 1;
+        self.stats.transitions += share as u64;
         if delivered == 0 {
             // No learner was connected: this share is lost, and said so.
-            stats.undelivered += 1;
-            tracing::warn!("share {} reached no learner", stats.shares);
+            self.stats.undelivered += 1;
+            tracing::warn!("share {} reached no learner", self.stats.shares);
         }
+        Ok(())
     }
 }
 

@@ -134,6 +134,34 @@ pub fn benchmarks_md(r: &Value) -> String {
     s += &provenance(r);
     s += "\n\nEach figure: median (min–max) over repetitions.\n\n";
 
+    s += &env_section(r);
+    s += "## Actor inference\n\n";
+    s += &format!(
+        "{}: {} ns per agent step.\n\n",
+        r["inference"]["what"].as_str().unwrap_or(""),
+        spread(&r["inference"]["ns_per_step"])
+    );
+
+    s += &transport_section(r);
+    s += &learner_section(r);
+    s += &kernel_section(&r["kernel"]);
+    s += &format!(
+        "\n## Weight broadcast\n\n{}.\n\n| actors | all switched µs |\n|---|---|\n",
+        r["broadcast"]["what"].as_str().unwrap_or("")
+    );
+    for row in r["broadcast"]["rows"].as_array().into_iter().flatten() {
+        s += &format!("| {} | {} |\n", row["actors"], spread(&row["all_switched_us"]));
+    }
+
+    s += &e2e_section(r);
+    s += &format!("\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}.\n", full_run(r));
+    s += "\nWhere the learner's time goes and what was done about it: [learner-profile.md](learner-profile.md).\n";
+    s
+}
+
+/// The environments table of [`benchmarks_md`].
+fn env_section(r: &Value) -> String {
+    let mut s = String::new();
     s += "## Environments (one thread, no learner)\n\n| task | actions | physics steps/s |\n|---|---|---|\n";
     for x in r["env"]["results"].as_array().into_iter().flatten() {
         let mut runs: Vec<f64> = x["runs"].as_array().into_iter().flatten().filter_map(Value::as_f64).collect();
@@ -153,14 +181,12 @@ pub fn benchmarks_md(r: &Value) -> String {
         r["env"]["results"][0]["runs"].as_array().map_or(0, Vec::len),
         f(&r["env"]["seconds"])
     );
+    s
+}
 
-    s += "## Actor inference\n\n";
-    s += &format!(
-        "{}: {} ns per agent step.\n\n",
-        r["inference"]["what"].as_str().unwrap_or(""),
-        spread(&r["inference"]["ns_per_step"])
-    );
-
+/// The rollout transport section of [`benchmarks_md`].
+fn transport_section(r: &Value) -> String {
+    let mut s = String::new();
     let t = &r["transport"];
     s += "## Rollout transport\n\n";
     s += &format!("{}.\n\n", t["what"].as_str().unwrap_or(""));
@@ -187,7 +213,12 @@ pub fn benchmarks_md(r: &Value) -> String {
             mbs("copied_bytes_per_s"),
         );
     }
+    s
+}
 
+/// The learner update table of [`benchmarks_md`].
+fn learner_section(r: &Value) -> String {
+    let mut s = String::new();
     s += "\n## Learner (`learner_bench`: one PPO update, 10 epochs, random on-policy batch)\n\n";
     s += "| δt (ms) | b / m | minibatches | update s | sample-epochs/s | values pass ms |\n|---|---|---|---|---|---|\n";
     for row in r["learner"].as_array().into_iter().flatten() {
@@ -204,16 +235,12 @@ pub fn benchmarks_md(r: &Value) -> String {
             row["values_s_median"].as_f64().unwrap_or(f64::NAN) * 1e3,
         );
     }
+    s
+}
 
-    s += &kernel_section(&r["kernel"]);
-    s += &format!(
-        "\n## Weight broadcast\n\n{}.\n\n| actors | all switched µs |\n|---|---|\n",
-        r["broadcast"]["what"].as_str().unwrap_or("")
-    );
-    for row in r["broadcast"]["rows"].as_array().into_iter().flatten() {
-        s += &format!("| {} | {} |\n", row["actors"], spread(&row["all_switched_us"]));
-    }
-
+/// The end-to-end table and where one update cycle goes, of [`benchmarks_md`].
+fn e2e_section(r: &Value) -> String {
+    let mut s = String::new();
     s += &format!("\n## End to end\n\n{}.\n\n", r["end_to_end"]["what"].as_str().unwrap_or(""));
     s += "| δt (ms) | actors | physics steps | physics steps/s | learner s/update |\n|---|---|---|---|---|\n";
     for row in r["end_to_end"]["rows"].as_array().into_iter().flatten() {
@@ -244,8 +271,6 @@ pub fn benchmarks_md(r: &Value) -> String {
             ms(&c["publish"]["median"])
         );
     }
-    s += &format!("\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}.\n", full_run(r));
-    s += "\nWhere the learner's time goes and what was done about it: [learner-profile.md](learner-profile.md).\n";
     s
 }
 
