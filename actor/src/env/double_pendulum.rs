@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
 use super::bullet::{self, LIMIT_ERP, LIMIT_PUSH_DEPTH};
+use super::world::World;
 use super::{Env, PhysicsStep};
 
 /// Length of the observation vector.
@@ -69,17 +70,8 @@ pub(crate) enum Chain {
 
 /// The rapier world of one episode and the handles the task reads.
 pub(crate) struct Scene {
-    pipeline: PhysicsPipeline,
-    params: IntegrationParameters,
-    islands: IslandManager,
-    broad_phase: DefaultBroadPhase,
-    narrow_phase: NarrowPhase,
-    bodies: RigidBodySet,
-    colliders: ColliderSet,
-    impulse_joints: ImpulseJointSet,
-    multibody_joints: MultibodyJointSet,
-    soft_bodies: SoftBodySet,
-    ccd: CCDSolver,
+    /// The rapier world: pipeline, bodies, multibody joints.
+    world: World,
     /// Moving bodies from the root outwards: [cart, pole 1, pole 2] or [pole].
     links: Vec<RigidBodyHandle>,
     /// Multibody link id of each body in `links`.
@@ -284,17 +276,7 @@ pub(crate) fn build_scene(physics_dt_s: f32, substeps: usize, chain: Chain, q: &
     multibody.generalized_velocity_mut().fill(0.0);
 
     Scene {
-        pipeline: PhysicsPipeline::new(),
-        params,
-        islands: IslandManager::new(),
-        broad_phase: DefaultBroadPhase::new(),
-        narrow_phase: NarrowPhase::new(),
-        bodies,
-        colliders,
-        impulse_joints: ImpulseJointSet::new(),
-        multibody_joints,
-        soft_bodies: SoftBodySet::new(),
-        ccd: CCDSolver::new(),
+        world: World::new(params, bodies, colliders, multibody_joints),
         links,
         link_ids: link_ids.iter().map(|l| l.id).collect(),
         coords,
@@ -305,7 +287,7 @@ pub(crate) fn build_scene(physics_dt_s: f32, substeps: usize, chain: Chain, q: &
 
 impl Scene {
     fn multibody(&self) -> &Multibody {
-        self.multibody_joints.get_multibody(self.multibody).expect("the multibody should stay in the scene")
+        self.world.multibody_joints.get_multibody(self.multibody).expect("the multibody should stay in the scene")
     }
 
     /// Joint coordinate of link `i` (m or rad, hinges continuous).
@@ -320,13 +302,13 @@ impl Scene {
 
     /// World centre of mass (x, y) of link `i`, m.
     pub(crate) fn com(&self, i: usize) -> [f32; 2] {
-        let c = self.bodies[self.links[i]].mass_properties().world_com;
+        let c = self.world.bodies[self.links[i]].mass_properties().world_com;
         [c.x, c.y]
     }
 
     /// World pose of link `i`: origin (x, y) and the direction of its local +y axis.
     pub(crate) fn frame(&self, i: usize) -> ([f32; 2], [f32; 2]) {
-        let pose = self.bodies[self.links[i]].position();
+        let pose = self.world.bodies[self.links[i]].position();
         let o = pose.transform_point(Vector::ZERO);
         let up = pose.transform_point(Vector::Y) - o;
         ([o.x, o.y], [up.x, up.y])
@@ -338,7 +320,7 @@ impl Scene {
         self.links
             .iter()
             .map(|&h| {
-                let body = &self.bodies[h];
+                let body = &self.world.bodies[h];
                 let m = body.mass();
                 let v = body.linvel();
                 let w = body.angvel();
@@ -351,8 +333,11 @@ impl Scene {
     /// Overwrites the generalised velocities (one per link).
     fn set_velocities(&mut self, qd: &[f32]) {
         let dofs = &self.dofs;
-        let mb =
-            self.multibody_joints.get_multibody_mut(self.multibody).expect("the multibody should stay in the scene");
+        let mb = self
+            .world
+            .multibody_joints
+            .get_multibody_mut(self.multibody)
+            .expect("the multibody should stay in the scene");
         let mut v = mb.generalized_velocity_mut();
         for (&d, &x) in dofs.iter().zip(qd) {
             v[d] = x;
@@ -361,7 +346,7 @@ impl Scene {
 
     /// Replaces the user force on the cart with `force` N along the slider.
     fn set_slider_force(&mut self, force: f32) {
-        let cart = &mut self.bodies[self.links[0]];
+        let cart = &mut self.world.bodies[self.links[0]];
         cart.reset_forces(false);
         cart.add_force(Vector::new(force, 0.0, 0.0), false);
     }
@@ -370,14 +355,14 @@ impl Scene {
     /// slider force on the cart, and each hinge's torque on its pole with the reaction on the
     /// one before (the cart cannot turn, so pole 1's hinge reacts into the rail).
     fn set_generalized_forces(&mut self, f: [f32; 3]) {
-        let cart = &mut self.bodies[self.links[0]];
+        let cart = &mut self.world.bodies[self.links[0]];
         cart.reset_forces(false);
         cart.add_force(Vector::new(f[0], 0.0, 0.0), false);
         // The hinges turn about -z: a positive generalised torque is a -z body torque.
-        let pole1 = &mut self.bodies[self.links[1]];
+        let pole1 = &mut self.world.bodies[self.links[1]];
         pole1.reset_torques(false);
         pole1.add_torque(Vector::new(0.0, 0.0, f[2] - f[1]), false);
-        let pole2 = &mut self.bodies[self.links[2]];
+        let pole2 = &mut self.world.bodies[self.links[2]];
         pole2.reset_torques(false);
         pole2.add_torque(Vector::new(0.0, 0.0, -f[2]), false);
     }
@@ -388,30 +373,19 @@ impl Scene {
         for (&dof, &x) in self.dofs.iter().zip(disp) {
             d[dof] = x;
         }
-        let mb =
-            self.multibody_joints.get_multibody_mut(self.multibody).expect("the multibody should stay in the scene");
+        let mb = self
+            .world
+            .multibody_joints
+            .get_multibody_mut(self.multibody)
+            .expect("the multibody should stay in the scene");
         mb.apply_displacements(&d);
-        mb.forward_kinematics(&self.bodies, false);
-        mb.update_rigid_bodies(&mut self.bodies, true);
+        mb.forward_kinematics(&self.world.bodies, false);
+        mb.update_rigid_bodies(&mut self.world.bodies, true);
     }
 
     /// One physics step of rapier.
     pub(crate) fn step(&mut self) {
-        self.pipeline.step(
-            Vector::new(0.0, -GRAVITY, 0.0),
-            &self.params,
-            &mut self.islands,
-            &mut self.broad_phase,
-            &mut self.narrow_phase,
-            &mut self.bodies,
-            &mut self.colliders,
-            &mut self.impulse_joints,
-            &mut self.multibody_joints,
-            &mut self.soft_bodies,
-            &mut self.ccd,
-            &(),
-            &(),
-        );
+        self.world.step(Vector::new(0.0, -GRAVITY, 0.0));
     }
 }
 
@@ -614,7 +588,7 @@ impl DoublePendulum {
 
     /// Masses [cart, pole 1, pole 2] as given to rapier, kg.
     pub fn masses(&self) -> [f32; 3] {
-        let m = |i: usize| self.scene.bodies[self.scene.links[i]].mass();
+        let m = |i: usize| self.scene.world.bodies[self.scene.links[i]].mass();
         [m(0), m(1), m(2)]
     }
 

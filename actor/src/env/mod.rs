@@ -5,6 +5,7 @@
 mod bullet;
 pub mod double_pendulum;
 pub mod reacher;
+mod world;
 
 /// Outcome of one physics step.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
 use super::bullet::{self, LIMIT_ERP, LIMIT_PUSH_DEPTH};
+use super::world::World;
 use super::{Env, PhysicsStep};
 
 /// Length of the observation vector.
@@ -55,17 +56,8 @@ const REVOLUTE_COORD: usize = 3;
 
 /// The rapier world of one Reacher episode and the handles the task reads.
 struct Scene {
-    pipeline: PhysicsPipeline,
-    params: IntegrationParameters,
-    islands: IslandManager,
-    broad_phase: DefaultBroadPhase,
-    narrow_phase: NarrowPhase,
-    bodies: RigidBodySet,
-    colliders: ColliderSet,
-    impulse_joints: ImpulseJointSet,
-    multibody_joints: MultibodyJointSet,
-    soft_bodies: SoftBodySet,
-    ccd: CCDSolver,
+    /// The rapier world: pipeline, bodies, multibody joints.
+    world: World,
     /// Link 0 (upper arm), on the shoulder hinge at the origin.
     link0: RigidBodyHandle,
     /// Link 1 (forearm with the fingertip), on the elbow hinge.
@@ -258,17 +250,7 @@ fn build_reacher(physics_dt_s: f32, q: [f32; 2], dynamics: Dynamics) -> Scene {
     multibody.generalized_velocity_mut().fill(0.0);
 
     Scene {
-        pipeline: PhysicsPipeline::new(),
-        params,
-        islands: IslandManager::new(),
-        broad_phase: DefaultBroadPhase::new(),
-        narrow_phase: NarrowPhase::new(),
-        bodies,
-        colliders,
-        impulse_joints: ImpulseJointSet::new(),
-        multibody_joints,
-        soft_bodies: SoftBodySet::new(),
-        ccd: CCDSolver::new(),
+        world: World::new(params, bodies, colliders, multibody_joints),
         link0,
         link1,
         multibody: link0_id.multibody,
@@ -301,7 +283,7 @@ fn damped_links(dynamics: Dynamics) -> [DampedLink; 3] {
 
 impl Scene {
     fn multibody(&self) -> &Multibody {
-        self.multibody_joints.get_multibody(self.multibody).expect("the arm's multibody should stay in the scene")
+        self.world.multibody_joints.get_multibody(self.multibody).expect("the arm's multibody should stay in the scene")
     }
 
     /// Joint angles [q0, q1] (rad, q0 continuous) and velocities [q0', q1'] (rad/s).
@@ -314,7 +296,7 @@ impl Scene {
 
     /// Fingertip centre in the arm's plane, m.
     fn fingertip(&self) -> [f32; 2] {
-        let tip = self.bodies[self.link1].position().transform_point(Vector::new(TIP_OFFSET, 0.0, 0.0));
+        let tip = self.world.bodies[self.link1].position().transform_point(Vector::new(TIP_OFFSET, 0.0, 0.0));
         [tip.x, tip.y]
     }
 
@@ -322,10 +304,10 @@ impl Scene {
     fn set_joint_torques(&mut self, torque: [f32; 2]) {
         // A hinge torque acts on the child link and reacts on the parent: the elbow torque pushes
         // link 1 forward and link 0 back (the shoulder's reaction goes into the fixed base).
-        let link0 = &mut self.bodies[self.link0];
+        let link0 = &mut self.world.bodies[self.link0];
         link0.reset_torques(false);
         link0.add_torque(Vector::new(0.0, 0.0, torque[0] - torque[1]), false);
-        let link1 = &mut self.bodies[self.link1];
+        let link1 = &mut self.world.bodies[self.link1];
         link1.reset_torques(false);
         link1.add_torque(Vector::new(0.0, 0.0, torque[1]), false);
         self.shoulder_torque = torque[0];
@@ -335,6 +317,7 @@ impl Scene {
     fn set_joint_velocities(&mut self, qd: [f32; 2]) {
         let dofs = self.dofs;
         let mb = self
+            .world
             .multibody_joints
             .get_multibody_mut(self.multibody)
             .expect("the arm's multibody should stay in the scene");
@@ -382,6 +365,7 @@ impl Scene {
     fn displace_joints(&mut self, disp: [f32; 2]) {
         let dofs = self.dofs;
         let mb = self
+            .world
             .multibody_joints
             .get_multibody_mut(self.multibody)
             .expect("the arm's multibody should stay in the scene");
@@ -389,8 +373,8 @@ impl Scene {
         d[dofs[0]] = disp[0];
         d[dofs[1]] = disp[1];
         mb.apply_displacements(&d);
-        mb.forward_kinematics(&self.bodies, false);
-        mb.update_rigid_bodies(&mut self.bodies, true);
+        mb.forward_kinematics(&self.world.bodies, false);
+        mb.update_rigid_bodies(&mut self.world.bodies, true);
     }
 
     /// One physics step of the model the scene was built with.
@@ -421,7 +405,7 @@ impl Scene {
     /// split-impulse threshold, whose position pass btMultiBody never runs), so an elbow that
     /// lands deeper stays there. The impulse is unilateral: it never pulls an elbow outward.
     fn step_pybullet(&mut self) {
-        let dt = self.params.dt;
+        let dt = self.world.params.dt;
         let (q, qd) = self.joints();
         let damping = self.link_damping(q, qd);
         let torque = [self.action_torque[0] + damping[0], self.action_torque[1] + damping[1]];
@@ -451,21 +435,7 @@ impl Scene {
     }
 
     fn rapier_step(&mut self) {
-        self.pipeline.step(
-            Vector::ZERO,
-            &self.params,
-            &mut self.islands,
-            &mut self.broad_phase,
-            &mut self.narrow_phase,
-            &mut self.bodies,
-            &mut self.colliders,
-            &mut self.impulse_joints,
-            &mut self.multibody_joints,
-            &mut self.soft_bodies,
-            &mut self.ccd,
-            &(),
-            &(),
-        );
+        self.world.step(Vector::ZERO);
     }
 
     /// One physics step of the geometry model: a speculative elbow stop, rapier's step, then
@@ -486,7 +456,7 @@ impl Scene {
     /// base reacts through the axis; the elbow torque, limit and stop are internal). So after
     /// the step q0' is set to restore p0 + τ0·dt exactly; q1' and the positions are rapier's.
     fn step_geometry(&mut self) {
-        let dt = self.params.dt;
+        let dt = self.world.params.dt;
         let (q, mut qd) = self.joints();
         let [m00, m01] = self.inertia.shoulder_row(q[1]);
         let landing = q[1] + qd[1] * dt;
@@ -588,8 +558,8 @@ impl Reacher {
     /// Masses [link 0, link 1, fingertip] in kg as given to rapier (link 1's body carries link 1
     /// and the fingertip).
     pub fn masses(&self) -> [f32; 3] {
-        let link0 = self.scene.bodies[self.scene.link0].mass();
-        let link1_with_tip = self.scene.bodies[self.scene.link1].mass();
+        let link0 = self.scene.world.bodies[self.scene.link0].mass();
+        let link1_with_tip = self.scene.world.bodies[self.scene.link1].mass();
         let tip = MassProperties::from_ball(DENSITY, TIP_RADIUS).mass();
         [link0, link1_with_tip - tip, tip]
     }
@@ -600,7 +570,7 @@ impl Reacher {
         [self.scene.link0, self.scene.link1]
             .iter()
             .map(|&h| {
-                let body = &self.scene.bodies[h];
+                let body = &self.scene.world.bodies[h];
                 let mprops = body.mass_properties();
                 let com = mprops.world_com;
                 let izz = mprops.effective_angular_inertia().m33;
