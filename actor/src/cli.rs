@@ -114,18 +114,7 @@ struct RenderArgs {
 
 /// Parses flags, sets up logging and runs the chosen command.
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
-    match dispatch(cli) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    common::binary::main(Cli::parse, dispatch)
 }
 
 fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -157,7 +146,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Render(a) => {
-            let task = common::config::Task::ALL
+            let task = common::task::Task::ALL
                 .into_iter()
                 .find(|t| t.name() == a.task)
                 .with_context(|| format!("unknown --task {}; allowed: reacher, double-pendulum", a.task))?;

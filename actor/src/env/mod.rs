@@ -5,6 +5,7 @@
 mod bullet;
 pub mod double_pendulum;
 pub mod reacher;
+mod world;
 
 /// Outcome of one physics step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,7 +40,8 @@ pub trait Env: Send {
 
 #[cfg(test)]
 mod tests {
-    use common::config::{Task, actor_seed};
+    use common::config::actor_seed;
+    use common::task::Task;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
