@@ -12,8 +12,8 @@ use std::sync::OnceLock;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::sweep::SweepError;
 use crate::sweep::aggregate::{CellSummary, Summary};
+use crate::sweep::error::SweepError;
 use crate::sweep::spec::{Cell, FigureKind, Measure, Spec};
 
 /// One line of a figure.
@@ -288,99 +288,114 @@ pub fn figure(spec: &Spec, s: &Summary) -> Figure {
             x_label: "physics steps".into(),
             y_label: "episodic return".into(),
             log_x: false,
-            series: cells
-                .iter()
-                .map(|c| Series {
-                    label: label(&c.cell, v) + &seeds_note(&[c]),
-                    points: c.curve.clone(),
-                    marks: vec![],
-                    colour: dt_colour(&c.cell, v),
-                })
-                .collect(),
+            series: curves(cells, v),
         },
         FigureKind::VsDt => {
             let auc = f.measure == Measure::Auc;
             let y_label =
                 if auc { "area under the learning curve (return, physics-step weighted)".into() } else { overall };
-            let value = |c: &CellSummary| if auc { c.auc } else { (c.mean, c.se) };
-            Figure {
-                title,
-                x_label: "δt (ms)".into(),
-                y_label,
-                log_x: true,
-                series: group(cells, |c| label(c, [v[0], false, v[2], v[3], v[4]]))
-                    .into_iter()
-                    .map(|(label, g)| Series {
-                        label: label + &seeds_note(&g),
-                        points: sorted(
-                            g.iter()
-                                .map(|c| {
-                                    let (m, se) = value(c);
-                                    (c.cell.cycle_time_ms, m, se)
-                                })
-                                .collect(),
-                        ),
-                        marks: vec![],
-                        colour: None,
-                    })
-                    .collect(),
-            }
+            Figure { title, x_label: "δt (ms)".into(), y_label, log_x: true, series: vs_dt(cells, v, auc) }
         }
-        FigureKind::VsDtTuned => {
-            let mut series = Vec::new();
-            for (name, g) in group(cells, |c| label(c, [v[0], false, v[2], false, false])) {
-                let prefix = if name == "all runs" { String::new() } else { format!("{name}, ") };
-                let default_b = f.default_batch_size;
-                let def: Vec<_> = g
-                    .iter()
-                    .filter(|c| default_b.is_none_or(|b| c.cell.batch_size == b))
-                    .map(|c| (c.cell.cycle_time_ms, c.mean, c.se))
-                    .collect();
-                let mut tuned: Vec<(f64, f64, f64)> = Vec::new();
-                for c in &g {
-                    if !c.mean.is_finite() {
-                        continue;
-                    }
-                    match tuned.iter_mut().find(|t| t.0 == c.cell.cycle_time_ms) {
-                        Some(t) if t.1 >= c.mean => {}
-                        Some(t) => *t = (c.cell.cycle_time_ms, c.mean, c.se),
-                        None => tuned.push((c.cell.cycle_time_ms, c.mean, c.se)),
-                    }
-                }
-                let dl = default_b.map_or("default b, m".to_owned(), |b| format!("default b = {b}")) + &seeds_note(&g);
-                series.push(Series {
-                    label: format!("{prefix}{dl}"),
-                    points: sorted(def),
-                    marks: vec![],
-                    colour: None,
-                });
-                series.push(Series {
-                    label: format!("{prefix}tuned b, m (best per δt){}", seeds_note(&g)),
-                    points: sorted(tuned),
-                    marks: vec![],
-                    colour: None,
-                });
-            }
-            Figure { title, x_label: "δt (ms)".into(), y_label: overall, log_x: true, series }
-        }
+        FigureKind::VsDtTuned => Figure {
+            title,
+            x_label: "δt (ms)".into(),
+            y_label: overall,
+            log_x: true,
+            series: vs_dt_tuned(cells, v, f.default_batch_size),
+        },
         FigureKind::VsBatchTime => Figure {
             title,
             x_label: "batch time δt·b_δt (s)".into(),
             y_label: overall,
             log_x: true,
-            series: group(cells, |c| label(c, [v[0], v[1], v[2], false, false]))
-                .into_iter()
-                .map(|(label, g)| {
-                    let points = sorted(g.iter().map(|c| (c.cell.batch_time_s, c.mean, c.se)).collect());
-                    let marks = f.mark_batch_time_s.map_or(vec![], |t| {
-                        points.iter().filter(|p| (p.0 - t).abs() <= 0.02 * t).map(|p| (p.0, p.1)).collect()
-                    });
-                    let colour = dt_colour(&g[0].cell, v);
-                    Series { label: label + &seeds_note(&g), points, marks, colour }
-                })
-                .collect(),
+            series: vs_batch_time(cells, v, f.mark_batch_time_s),
         },
     }
+}
+
+/// Fig. 1: one learning curve per cell.
+fn curves(cells: &[CellSummary], v: [bool; 5]) -> Vec<Series> {
+    cells
+        .iter()
+        .map(|c| Series {
+            label: label(&c.cell, v) + &seeds_note(&[c]),
+            points: c.curve.clone(),
+            marks: vec![],
+            colour: dt_colour(&c.cell, v),
+        })
+        .collect()
+}
+
+/// Fig. 4: the overall average return (or, with `auc`, its area under the curve) against
+/// δt, one line per task, scheme, b and m that vary.
+fn vs_dt(cells: &[CellSummary], v: [bool; 5], auc: bool) -> Vec<Series> {
+    let value = |c: &CellSummary| if auc { c.auc } else { (c.mean, c.se) };
+    group(cells, |c| label(c, [v[0], false, v[2], v[3], v[4]]))
+        .into_iter()
+        .map(|(label, g)| Series {
+            label: label + &seeds_note(&g),
+            points: sorted(
+                g.iter()
+                    .map(|c| {
+                        let (m, se) = value(c);
+                        (c.cell.cycle_time_ms, m, se)
+                    })
+                    .collect(),
+            ),
+            marks: vec![],
+            colour: None,
+        })
+        .collect()
+}
+
+/// Fig. 2: per task and scheme, the cells with `default_b` against δt and, per δt, the best
+/// cell over the b/m axes ("tuned").
+fn vs_dt_tuned(cells: &[CellSummary], v: [bool; 5], default_b: Option<usize>) -> Vec<Series> {
+    let mut series = Vec::new();
+    for (name, g) in group(cells, |c| label(c, [v[0], false, v[2], false, false])) {
+        let prefix = if name == "all runs" { String::new() } else { format!("{name}, ") };
+        let def: Vec<_> = g
+            .iter()
+            .filter(|c| default_b.is_none_or(|b| c.cell.batch_size == b))
+            .map(|c| (c.cell.cycle_time_ms, c.mean, c.se))
+            .collect();
+        let mut tuned: Vec<(f64, f64, f64)> = Vec::new();
+        for c in &g {
+            if !c.mean.is_finite() {
+                continue;
+            }
+            match tuned.iter_mut().find(|t| t.0 == c.cell.cycle_time_ms) {
+                Some(t) if t.1 >= c.mean => {}
+                Some(t) => *t = (c.cell.cycle_time_ms, c.mean, c.se),
+                None => tuned.push((c.cell.cycle_time_ms, c.mean, c.se)),
+            }
+        }
+        let dl = default_b.map_or("default b, m".to_owned(), |b| format!("default b = {b}")) + &seeds_note(&g);
+        series.push(Series { label: format!("{prefix}{dl}"), points: sorted(def), marks: vec![], colour: None });
+        series.push(Series {
+            label: format!("{prefix}tuned b, m (best per δt){}", seeds_note(&g)),
+            points: sorted(tuned),
+            marks: vec![],
+            colour: None,
+        });
+    }
+    series
+}
+
+/// Figs. 3, 6, 7: the overall average return against batch time, one line per δt; the
+/// points within 2 % of `mark` (the default b's batch time) circled.
+fn vs_batch_time(cells: &[CellSummary], v: [bool; 5], mark: Option<f64>) -> Vec<Series> {
+    group(cells, |c| label(c, [v[0], v[1], v[2], false, false]))
+        .into_iter()
+        .map(|(label, g)| {
+            let points = sorted(g.iter().map(|c| (c.cell.batch_time_s, c.mean, c.se)).collect());
+            let marks = mark.map_or(vec![], |t| {
+                points.iter().filter(|p| (p.0 - t).abs() <= 0.02 * t).map(|p| (p.0, p.1)).collect()
+            });
+            let colour = dt_colour(&g[0].cell, v);
+            Series { label: label + &seeds_note(&g), points, marks, colour }
+        })
+        .collect()
 }
 
 /// Draws a sweep's figure into `<stem>.png` and `<stem>.svg`.

@@ -249,15 +249,17 @@ pub fn live_processes(run_id: &str) -> Result<Vec<String>, String> {
 /// wrote after it (they will be written again, identically in synchronous mode).
 pub fn cut_csv(path: &Path, update: u64) -> std::io::Result<()> {
     let text = std::fs::read_to_string(path)?;
-    let mut out = String::with_capacity(text.len());
-    for (i, line) in text.lines().enumerate() {
-        let keep = i == 0 || line.split(',').next().and_then(|f| f.parse::<u64>().ok()).is_some_and(|u| u <= update);
+    let mut rows = csv::ReaderBuilder::new().has_headers(false).flexible(true).from_reader(text.as_bytes());
+    let mut out = csv::WriterBuilder::new().flexible(true).from_writer(Vec::with_capacity(text.len()));
+    for (i, row) in rows.records().enumerate() {
+        let row = row?;
+        let keep = i == 0 || row.get(0).and_then(|f| f.parse::<u64>().ok()).is_some_and(|u| u <= update);
         if keep {
-            out.push_str(line);
-            out.push('\n');
+            out.write_record(&row)?;
         }
     }
-    write_bytes_atomic(path, out.as_bytes())
+    out.flush()?;
+    write_bytes_atomic(path, out.get_ref())
 }
 
 #[cfg(test)]

@@ -10,6 +10,8 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use common::audit::SentHistory;
+
 /// Writes `to`: a copy of the executable `from` with one byte appended, so it runs the same
 /// but is another build (its digest differs). Returns `to`.
 pub fn another_build(from: &str, to: PathBuf) -> PathBuf {
@@ -206,25 +208,36 @@ pub fn audit_run(run_dir: &Path, actors: usize, b: u64) -> Audit {
     let refusals = Csv::read(&run_dir.join("rejections.csv"));
     let metrics = Csv::read(&run_dir.join("metrics.csv"));
     a.updates = metrics.rows.len();
-    let field = |csv: &Csv, row: usize, name: &str| -> String {
-        let i = csv.header.iter().position(|h| h == name).unwrap_or_else(|| panic!("column {name}"));
-        csv.rows[row].get(i).cloned().unwrap_or_default()
-    };
-    let num = |csv: &Csv, row: usize, name: &str| field(csv, row, name).parse::<u64>().ok();
-    let hex = |csv: &Csv, row: usize, name: &str| u64::from_str_radix(&field(csv, row, name), 16).ok();
-    // used[i][j]: the update that trained on share j of incarnation i.
-    let mut used: Vec<Vec<Option<u64>>> = sent.iter().map(|h| vec![None; h.shares.len()]).collect();
+    let (used, per_update) = match_shares(&mut a, &sent, &batches);
+    for (u, &(shares, n)) in per_update.iter().enumerate().skip(1) {
+        if shares != actors || n != b {
+            a.problems.push(format!("update {u}: {shares} shares of {actors}, {n} matched transitions of b = {b}"));
+        }
+    }
+    check_unused(&mut a, &sent, &used, &refusals);
+    check_counters(&mut a, &metrics);
+    a
+}
+
+/// `used[i][j]`: the update that trained on share j of incarnation i (`None`: no update).
+type Used = Vec<Vec<Option<u64>>>;
+
+/// Matches every share of `batches.csv` with the actor's record of sending it. Returns, per
+/// incarnation and share, the update that trained on it (`used[i][j]`), and per update the
+/// shares and transitions matched.
+fn match_shares(a: &mut Audit, sent: &[SentHistory], batches: &Csv) -> (Used, Vec<(usize, u64)>) {
+    let mut used: Used = sent.iter().map(|h| vec![None; h.shares.len()]).collect();
     let mut per_update = vec![(0usize, 0u64); a.updates + 1];
     for row in 0..batches.rows.len() {
         let (Some(u), Some(actor), Some(v), Some(first), Some(last), Some(len), Some(inc), Some(digest)) = (
-            num(&batches, row, "update"),
-            num(&batches, row, "actor"),
-            num(&batches, row, "policy_version"),
-            num(&batches, row, "first_index"),
-            num(&batches, row, "last_index"),
-            num(&batches, row, "len"),
-            hex(&batches, row, "incarnation"),
-            hex(&batches, row, "digest"),
+            batches.num(row, "update"),
+            batches.num(row, "actor"),
+            batches.num(row, "policy_version"),
+            batches.num(row, "first_index"),
+            batches.num(row, "last_index"),
+            batches.num(row, "len"),
+            batches.hex(row, "incarnation"),
+            batches.hex(row, "digest"),
         ) else {
             a.problems.push(format!("batches.csv row {}: unreadable: {:?}", row + 2, batches.rows[row]));
             continue;
@@ -270,12 +283,14 @@ pub fn audit_run(run_dir: &Path, actors: usize, b: u64) -> Audit {
         a.physics_steps += s.physics_steps + s.discarded_physics_steps;
         a.discarded += s.discarded;
     }
-    for (u, &(shares, n)) in per_update.iter().enumerate().skip(1) {
-        if shares != actors || n != b {
-            a.problems.push(format!("update {u}: {shares} shares of {actors}, {n} matched transitions of b = {b}"));
-        }
-    }
-    for (h, used) in sent.iter().zip(&used) {
+    (used, per_update)
+}
+
+/// The shares an incarnation sent that no update used: refused (and recorded so), in
+/// flight when the run ended, at the tail of an incarnation that did not stop normally, or
+/// lost; and shares recorded out of order or used out of order.
+fn check_unused(a: &mut Audit, sent: &[SentHistory], used: &Used, refusals: &Csv) {
+    for (h, used) in sent.iter().zip(used) {
         // The shares used are a prefix of what the incarnation sent, in order; what follows
         // may be unused only when it did not stop normally (its last share was in flight).
         let k = used.iter().take_while(|x| x.is_some()).count();
@@ -297,15 +312,15 @@ pub fn audit_run(run_dir: &Path, actors: usize, b: u64) -> Audit {
             }
             // Refused by the learner (and recorded so): not lost, counted by reason.
             let refusal = (0..refusals.rows.len()).find(|&x| {
-                num(&refusals, x, "actor") == Some(h.actor as u64)
-                    && hex(&refusals, x, "incarnation") == Some(h.incarnation)
-                    && num(&refusals, x, "policy_version") == Some(s.policy_version)
-                    && num(&refusals, x, "first_index") == Some(s.first_index)
+                refusals.num(x, "actor") == Some(h.actor as u64)
+                    && refusals.hex(x, "incarnation") == Some(h.incarnation)
+                    && refusals.num(x, "policy_version") == Some(s.policy_version)
+                    && refusals.num(x, "first_index") == Some(s.first_index)
             });
             // A share collected for an update the run never did was in flight when it ended.
             let in_flight = s.policy_version > a.updates as u64;
             if let Some(x) = refusal {
-                *a.refused.entry(field(&refusals, x, "reason")).or_default() += 1;
+                *a.refused.entry(refusals.field(x, "reason")).or_default() += 1;
             } else if !in_flight && (h.stopped || used[j + 1..].iter().any(Option::is_some)) {
                 a.lost += s.len;
                 a.problems.push(format!(
@@ -320,9 +335,13 @@ pub fn audit_run(run_dir: &Path, actors: usize, b: u64) -> Audit {
             a.problems.push(format!("actor {} ({:016x}): its shares were used out of order", h.actor, h.incarnation));
         }
     }
+}
+
+/// The learner's counters of the last update (`metrics.csv`) against the matched shares.
+fn check_counters(a: &mut Audit, metrics: &Csv) {
     if let Some(last) = metrics.rows.len().checked_sub(1) {
-        let gs = num(&metrics, last, "global_step");
-        let ps = num(&metrics, last, "physics_steps");
+        let gs = metrics.num(last, "global_step");
+        let ps = metrics.num(last, "physics_steps");
         if gs != Some(a.transitions) {
             a.problems
                 .push(format!("metrics.csv global_step {gs:?}, the actors sent {} that were used", a.transitions));
@@ -330,14 +349,13 @@ pub fn audit_run(run_dir: &Path, actors: usize, b: u64) -> Audit {
         if ps != Some(a.physics_steps) {
             a.problems.push(format!("metrics.csv physics_steps {ps:?}, the actors' shares span {}", a.physics_steps));
         }
-        let dt = num(&metrics, last, "charts/discarded_transitions");
+        let dt = metrics.num(last, "charts/discarded_transitions");
         if dt != Some(a.discarded) {
             a.problems.push(format!("metrics.csv discarded_transitions {dt:?}, the actors discarded {}", a.discarded));
         }
     } else {
         a.problems.push("metrics.csv has no update".to_owned());
     }
-    a
 }
 
 /// A CSV file as a header and rows of fields.
@@ -353,10 +371,28 @@ impl Csv {
     pub fn read(path: &Path) -> Csv {
         let text =
             std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{} should be readable: {e}", path.display()));
-        let mut lines = text.lines();
-        let header = lines.next().unwrap_or_default().split(',').map(str::to_owned).collect();
-        let rows = lines.filter(|l| !l.is_empty()).map(|l| l.split(',').map(str::to_owned).collect()).collect();
+        let unreadable = |e: csv::Error| -> Vec<String> { panic!("{} should be CSV: {e}", path.display()) };
+        let fields = |r: &csv::StringRecord| -> Vec<String> { r.iter().map(str::to_owned).collect() };
+        let mut r = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
+        let header = r.headers().map(fields).unwrap_or_else(unreadable);
+        let rows = r.records().map(|row| row.map(|x| fields(&x)).unwrap_or_else(unreadable)).collect();
         Csv { header, rows }
+    }
+
+    /// Field `name` of row `row` (empty where the row is short); panics on a missing column.
+    pub fn field(&self, row: usize, name: &str) -> String {
+        let i = self.header.iter().position(|h| h == name).unwrap_or_else(|| panic!("column {name}"));
+        self.rows[row].get(i).cloned().unwrap_or_default()
+    }
+
+    /// Field `name` of row `row` as a whole number.
+    pub fn num(&self, row: usize, name: &str) -> Option<u64> {
+        self.field(row, name).parse::<u64>().ok()
+    }
+
+    /// Field `name` of row `row` as hexadecimal.
+    pub fn hex(&self, row: usize, name: &str) -> Option<u64> {
+        u64::from_str_radix(&self.field(row, name), 16).ok()
     }
 
     /// Column `name` parsed as f64.

@@ -1,5 +1,6 @@
 //! The committed sweep CSVs (`summary.csv`, `curves.csv` of each figure and preset) as
-//! typed rows; every malformed field is an error naming the file, the line and the column.
+//! typed rows, read with the `csv` crate (quoted fields may hold commas); every malformed
+//! field is an error naming the file, the line and the column.
 
 use std::path::{Path, PathBuf};
 
@@ -76,9 +77,17 @@ impl Table {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(source) => return Err(ReportError::Io { what: "read", path: path.to_owned(), source }),
         };
-        let mut lines = text.lines();
-        let header = lines.next().unwrap_or("").split(',').map(str::to_owned).collect();
-        let rows = lines.filter(|l| !l.trim().is_empty()).map(|l| l.split(',').map(str::to_owned).collect()).collect();
+        let unreadable = |e: csv::Error| ReportError::Io { what: "read", path: path.to_owned(), source: e.into() };
+        let mut r = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
+        let header = r.headers().map_err(unreadable)?.iter().map(str::to_owned).collect();
+        let mut rows = Vec::new();
+        for row in r.records() {
+            let row: Vec<String> = row.map_err(unreadable)?.iter().map(str::to_owned).collect();
+            // A line of blanks is no row (the reader skips empty lines itself).
+            if !(row.len() == 1 && row[0].trim().is_empty()) {
+                rows.push(row);
+            }
+        }
         Ok(Some(Table { path: path.to_owned(), header, rows }))
     }
 
@@ -297,6 +306,19 @@ mod tests {
         let e = t.num(0, "episodes").expect_err("no column").to_string();
         assert!(e.contains("`episodes`") && e.contains("no such column"), "{e}");
         assert!(Table::read(&dir.join("absent.csv")).expect("absent is fine").is_none());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_quoted_field_with_commas_is_one_field() {
+        let dir = std::env::temp_dir().join(format!("dtppo-report-q-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let p = dir.join("q.csv");
+        std::fs::write(&p, "claim,quantity,value\n1,\"δt 2 − δt 16, T 32 s\",-1.5\n\n").expect("write");
+        let t = Table::read(&p).expect("readable").expect("exists");
+        assert_eq!(t.len(), 1);
+        assert_eq!(t.text(0, "quantity").expect("text"), "δt 2 − δt 16, T 32 s");
+        assert_eq!(t.num(0, "value").expect("number"), -1.5);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

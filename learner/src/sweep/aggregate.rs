@@ -15,10 +15,9 @@
 //! physics steps instead; [`overall_average_return_auc`] is that area under the curve, and
 //! both are written (`overall_average_return`, `overall_average_return_auc`).
 
-use std::fmt::Write as _;
 use std::path::Path;
 
-use super::SweepError;
+use super::error::SweepError;
 use super::spec::{Cell, Plan};
 
 /// Points of the binned learning curves (over the budget in physics steps).
@@ -57,18 +56,25 @@ pub fn read_metrics(path: &Path) -> Result<Vec<UpdateEpisodes>, SweepError> {
 /// field and the value, rather than read as NaN (which the curve binning would have put in
 /// its first slice).
 pub fn parse_metrics(text: &str) -> Result<Vec<UpdateEpisodes>, String> {
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().ok_or("empty file")?.split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).ok_or(format!("no column {name}"));
+    if text.is_empty() {
+        return Err("empty file".into());
+    }
+    let mut rows = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
+    let header = rows.headers().map_err(|e| e.to_string())?.clone();
+    let col = |name: &str| header.iter().position(|h| h == name).ok_or(format!("no column {name}"));
     let (ip, ir, ie) = (col("physics_steps")?, col("charts/episodic_return")?, col("charts/episodes")?);
     let mut out: Vec<UpdateEpisodes> = Vec::new();
-    for (i, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-        let line_no = i + 2;
-        let f: Vec<&str> = line.split(',').collect();
+    for f in rows.records() {
+        let f = f.map_err(|e| e.to_string())?;
+        // A line of blanks is no row (the reader skips empty lines itself).
+        if f.len() == 1 && f[0].trim().is_empty() {
+            continue;
+        }
+        let line_no = f.position().map_or(0, csv::Position::line);
         if f.len() != header.len() {
             return Err(format!("line {line_no}: {} fields, the header has {}", f.len(), header.len()));
         }
-        let bad = |j: usize, allowed: &str| format!("line {line_no}: {} = {:?}, expected {allowed}", header[j], f[j]);
+        let bad = |j: usize, allowed: &str| format!("line {line_no}: {} = {:?}, expected {allowed}", &header[j], &f[j]);
         let physics_steps = f[ip]
             .trim()
             .parse::<f64>()
@@ -292,7 +298,7 @@ pub fn aggregate(plan: &Plan, runs_dir: &Path) -> Result<Summary, SweepError> {
     let mut runs = Vec::with_capacity(plan.runs.len());
     for r in &plan.runs {
         let dir = runs_dir.join(&r.run_id);
-        if !super::schedule::run_finished(runs_dir, r) {
+        if !super::state::run_finished(runs_dir, r) {
             runs.push(RunResult {
                 overall: f64::NAN,
                 final_return: f64::NAN,
@@ -358,74 +364,112 @@ fn num(x: f64) -> String {
     if x.is_finite() { format!("{x}") } else { "NaN".into() }
 }
 
+/// CSV text of `header` and `rows`, each field as given (numbers already formatted with
+/// `{}`), quoted only where a field holds a comma, quote or line break.
+pub fn csv_text(header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> String {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let write = || -> csv::Result<()> {
+        w.write_record(header)?;
+        for r in rows {
+            w.write_record(&r)?;
+        }
+        Ok(w.flush()?)
+    };
+    write().expect("writing CSV to memory should not fail");
+    let bytes = w.into_inner().expect("a flushed CSV writer should hand back its buffer");
+    String::from_utf8(bytes).expect("CSV of strings should be UTF-8")
+}
+
+/// The columns of `summary.csv`.
+const SUMMARY_COLUMNS: [&str; 17] = [
+    "cell",
+    "task",
+    "cycle_time_ms",
+    "scheme",
+    "batch_size",
+    "minibatch_size",
+    "batch_size_dt",
+    "minibatch_size_dt",
+    "batch_time_s",
+    "seeds",
+    "runs",
+    "overall_average_return_mean",
+    "overall_average_return_se",
+    "final_return_mean",
+    "final_return_se",
+    "overall_average_return_auc_mean",
+    "overall_average_return_auc_se",
+];
+
 /// `summary.csv`: one row per cell.
 pub fn summary_csv(s: &Summary) -> String {
-    let mut out = String::from(
-        "cell,task,cycle_time_ms,scheme,batch_size,minibatch_size,batch_size_dt,minibatch_size_dt,batch_time_s,seeds,runs,overall_average_return_mean,overall_average_return_se,final_return_mean,final_return_se,overall_average_return_auc_mean,overall_average_return_auc_se\n",
-    );
-    for c in &s.cells {
+    let rows = s.cells.iter().map(|c| {
         let k = &c.cell;
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            k.key,
-            k.task.name(),
-            k.cycle_time_ms,
-            k.scheme.name(),
-            k.batch_size,
-            k.minibatch_size,
-            k.batch_size_dt,
-            k.minibatch_size_dt,
-            k.batch_time_s,
-            c.seeds,
-            c.runs,
+        vec![
+            k.key.clone(),
+            k.task.name().to_owned(),
+            k.cycle_time_ms.to_string(),
+            k.scheme.name().to_owned(),
+            k.batch_size.to_string(),
+            k.minibatch_size.to_string(),
+            k.batch_size_dt.to_string(),
+            k.minibatch_size_dt.to_string(),
+            k.batch_time_s.to_string(),
+            c.seeds.to_string(),
+            c.runs.to_string(),
             num(c.mean),
             num(c.se),
             num(c.final_mean),
             num(c.final_se),
             num(c.auc.0),
-            num(c.auc.1)
-        );
-    }
-    out
+            num(c.auc.1),
+        ]
+    });
+    csv_text(&SUMMARY_COLUMNS, rows)
 }
+
+/// The result columns of `runs.csv`, before [`WHAT_RAN_COLUMNS`].
+const RUN_COLUMNS: [&str; 8] = [
+    "run_id",
+    "cell",
+    "seed",
+    "finished",
+    "episodes",
+    "overall_average_return",
+    "final_return",
+    "overall_average_return_auc",
+];
 
 /// `runs.csv`: one row per run: its results, then what ran ([`WHAT_RAN_COLUMNS`]; empty for
 /// a run that has not finished).
 pub fn runs_csv(plan: &Plan, s: &Summary) -> String {
-    let mut out = format!(
-        "run_id,cell,seed,finished,episodes,overall_average_return,final_return,overall_average_return_auc,{}\n",
-        WHAT_RAN_COLUMNS.join(",")
-    );
+    let header: Vec<&str> = RUN_COLUMNS.iter().chain(&WHAT_RAN_COLUMNS).copied().collect();
     let blank = vec![String::new(); WHAT_RAN_COLUMNS.len()];
-    for (p, r) in plan.runs.iter().zip(&s.runs) {
+    let rows = plan.runs.iter().zip(&s.runs).map(|(p, r)| {
         let ran = r.ran.as_ref().map_or(&blank, |w| &w.fields);
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{},{},{},{},{}",
-            p.run_id,
-            plan.cells[p.cell].key,
-            p.seed,
-            u8::from(r.finished),
-            r.episodes,
+        let mut row = vec![
+            p.run_id.clone(),
+            plan.cells[p.cell].key.clone(),
+            p.seed.to_string(),
+            u8::from(r.finished).to_string(),
+            r.episodes.to_string(),
             num(r.overall),
             num(r.final_return),
             num(r.overall_auc),
-            ran.join(",")
-        );
-    }
-    out
+        ];
+        row.extend(ran.iter().cloned());
+        row
+    });
+    csv_text(&header, rows)
 }
 
 /// `curves.csv`: the binned learning curve of every cell.
 pub fn curves_csv(s: &Summary) -> String {
-    let mut out = String::from("cell,physics_steps,episodic_return_mean,episodic_return_se\n");
-    for c in &s.cells {
-        for &(x, m, se) in &c.curve {
-            let _ = writeln!(out, "{},{},{},{}", c.cell.key, x, num(m), num(se));
-        }
-    }
-    out
+    let rows = s
+        .cells
+        .iter()
+        .flat_map(|c| c.curve.iter().map(|&(x, m, se)| vec![c.cell.key.clone(), x.to_string(), num(m), num(se)]));
+    csv_text(&["cell", "physics_steps", "episodic_return_mean", "episodic_return_se"], rows)
 }
 
 #[cfg(test)]

@@ -1,17 +1,15 @@
 //! Running a sweep's plan: settles what the sweep folder already holds (finished runs of
 //! this build are skipped; other builds or flags are refused unless asked), writes the job
-//! description, hands the rest to a launcher (local `--jobs` or Slurm), then aggregates and
-//! draws the figure from whatever has finished.
+//! description, hands the rest to the launcher's backend (`launch::Backend`: local `--jobs`
+//! or Slurm), then aggregates and draws the figure from whatever has finished.
 
 use std::path::{Path, PathBuf};
 
 use super::aggregate::{self, Summary};
-use super::launch::{self, JobFile, local, slurm};
-use super::spec::{Plan, Spec};
-use super::state::{Audit, Build, Mixing, RunState, SweepDir};
-use super::{SweepError, fmt_duration, jobs_speedup, makespan_s};
-
-pub use super::state::run_finished;
+use super::error::{SweepError, io};
+use super::launch::{self, Backend, JobFile, local, slurm};
+use super::spec::{Plan, SlurmSpec, Spec};
+use super::state::{Audit, Build, Mixing, RunState, SweepDir, write_atomic};
 
 /// Which engine runs the jobs.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,6 +21,17 @@ pub enum Launcher {
     },
     /// One Slurm job array.
     Slurm(slurm::SlurmOptions),
+}
+
+impl Launcher {
+    /// The engine this names: Slurm's options over the spec's `[slurm]` table (each flag
+    /// given wins), `cluster` (nodes, cores per node) for its cost-model projection.
+    pub fn backend(&self, spec: Option<&SlurmSpec>, cluster: Option<(usize, usize)>) -> Box<dyn Backend> {
+        match self {
+            Launcher::Local { jobs } => Box::new(local::Local { jobs: *jobs }),
+            Launcher::Slurm(so) => Box::new(slurm::Slurm { options: so.clone().over(spec), cluster }),
+        }
+    }
 }
 
 /// What to sweep and how.
@@ -80,30 +89,6 @@ pub fn build_of(o: &SweepOptions) -> Result<Build, SweepError> {
     Build::of(&o.learner_bin, &actor)
 }
 
-/// The cost model's wall time of `jf`'s jobs on `nodes` × `cores` at `cpus` cores per task
-/// (at most `cap` tasks at a time): a line for the log.
-pub fn projection(est: &[f64], nodes: usize, cores: usize, cpus: usize, cap: Option<usize>) -> String {
-    let per_node = cores / cpus.max(1);
-    if nodes * per_node == 0 {
-        return format!(
-            "{} runs at {cpus} cores per run on {nodes} node(s) × {cores} cores: cannot start (no node has {cpus} cores)",
-            est.len()
-        );
-    }
-    let slots = (nodes * per_node).min(cap.unwrap_or(usize::MAX)).max(1);
-    // `+ 0.0`: an empty sum is -0.0, which would print as "-0 core-hours".
-    let total: f64 = est.iter().sum::<f64>() + 0.0;
-    let core_hours = total * cpus as f64 / 3600.0;
-    // A small sweep's half core-hour would round to "0".
-    let core_hours = if core_hours < 10.0 { format!("{core_hours:.1}") } else { format!("{core_hours:.0}") };
-    format!(
-        "{} runs, {} of run time; on {nodes} node(s) × {cores} cores at {cpus} cores per run ({slots} at a time): ≈ {} wall, {core_hours} core-hours",
-        est.len(),
-        fmt_duration(total),
-        fmt_duration(makespan_s(est, slots)),
-    )
-}
-
 /// Runs (or resumes) a sweep, then aggregates and plots.
 pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
     let spec = Spec::load(&o.spec)?;
@@ -112,6 +97,7 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
     let sd = SweepDir { dir: dir.clone() };
     let build = build_of(o)?;
     let jf = JobFile::new(&plan, &dir, build.clone())?;
+    let backend = o.launcher.backend(spec.slurm.as_ref(), o.cluster);
     let states: Vec<RunState> = plan.runs.iter().map(|r| sd.state(r, &build)).collect();
     let finished = |s: &RunState| {
         matches!(s, RunState::Done { same_build: true, .. })
@@ -119,18 +105,9 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
     };
     let pending: Vec<usize> = (0..plan.runs.len()).filter(|&i| !finished(&states[i])).collect();
     let est: Vec<f64> = jf.jobs.iter().map(|j| j.estimate_s).collect();
+    let left: Vec<f64> = pending.iter().map(|&i| est[i]).collect();
     let est_pending: f64 = pending.iter().map(|&i| est[i]).sum();
-    let how = match &o.launcher {
-        Launcher::Local { jobs } => format!(
-            "estimated {} at --jobs {jobs} ({} at --jobs 1, {} for all runs)",
-            fmt_duration(est_pending / jobs_speedup(*jobs)),
-            fmt_duration(est_pending),
-            fmt_duration(est.iter().sum())
-        ),
-        Launcher::Slurm(_) => {
-            format!("{} of run time ({} for all runs)", fmt_duration(est_pending), fmt_duration(est.iter().sum()))
-        }
-    };
+    let how = backend.estimate(est_pending, est.iter().sum());
     eprintln!(
         "sweep {}-{}: {} cells × seeds = {} runs, {} already done; {} to run, {how}",
         plan.name,
@@ -140,25 +117,7 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
         plan.runs.len() - pending.len(),
         pending.len(),
     );
-    if let Launcher::Slurm(so) = &o.launcher {
-        let so = so.clone().over(spec.slurm.as_ref());
-        let cpus = so.cpus(&jf);
-        let cluster = match o.cluster {
-            Some(c) => Some(vec![c.1; c.0]),
-            None => slurm::cluster_nodes(so.spec.partition.as_deref()).ok(),
-        };
-        match cluster {
-            Some(nodes) if !nodes.is_empty() => {
-                let cores = nodes.iter().copied().max().unwrap_or(1);
-                let left: Vec<f64> = pending.iter().map(|&i| est[i]).collect();
-                eprintln!(
-                    "cost model, this sweep: {}",
-                    projection(&left, nodes.len(), cores, cpus, so.spec.max_concurrent)
-                );
-            }
-            _ => eprintln!("cost model: no cluster size (sinfo did not answer; pass --nodes and --cores-per-node)"),
-        }
-    }
+    backend.preview(&jf, &left);
     let mut report = SweepReport {
         dir: dir.clone(),
         total: plan.runs.len(),
@@ -171,47 +130,33 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
         arrays: Vec::new(),
     };
     if o.dry_run {
-        for c in &plan.cells {
-            eprintln!(
-                "  {:<48} b_δt {:>6}  m_δt {:>5}  batch time {:>7.3} s",
-                c.key, c.batch_size_dt, c.minibatch_size_dt, c.batch_time_s
-            );
-        }
+        print_cells(&plan);
         return Ok(report);
     }
     Audit::of(&sd, &plan.runs, &build).settle(&sd, &build, o.mixing)?;
     let runs_dir = sd.runs();
-    std::fs::create_dir_all(&runs_dir).map_err(super::state::io("create sweep folder", &runs_dir))?;
+    std::fs::create_dir_all(&runs_dir).map_err(io("create sweep folder", &runs_dir))?;
     write_sweep_json(&dir, &spec, &plan, o)?;
     jf.save()?;
     launch::install_stop_handler();
     // After settling, every run not finished by this build (or kept by --allow-mixed-builds) is pending.
     let pending: Vec<usize> = (0..plan.runs.len()).filter(|&i| !finished(&sd.state(&plan.runs[i], &build))).collect();
-    match &o.launcher {
-        Launcher::Local { jobs } => {
-            let r = local::run(&jf, &pending, *jobs, report.skipped);
-            report.ran = r.ran;
-            report.failed = r.failed;
-            report.failed.extend(r.claimed.iter().map(|id| format!("{id} (being run by another process)")));
-        }
-        Launcher::Slurm(so) => {
-            let so = so.clone().over(spec.slurm.as_ref());
-            let r = slurm::run(&jf, &so)?;
-            report.submitted = r.submitted;
-            report.arrays = r.arrays;
-            report.failed = r.failed;
-            report.interrupted |= r.interrupted;
-            let done_now = plan.runs.iter().filter(|r| finished(&sd.state(r, &build))).count();
-            report.ran = done_now.saturating_sub(report.skipped);
-            if !so.wait {
-                eprintln!(
-                    "submitted; watch with `learner sweep status {}`, aggregate with `learner sweep aggregate {}`",
-                    dir.display(),
-                    dir.display()
-                );
-                return Ok(report);
-            }
-        }
+    let launched = backend.launch(&jf, &pending, report.skipped)?;
+    report.submitted = launched.submitted;
+    report.arrays = launched.arrays;
+    report.failed = launched.failed;
+    report.interrupted |= launched.interrupted;
+    report.ran = match launched.ran {
+        Some(ran) => ran,
+        None => plan.runs.iter().filter(|r| finished(&sd.state(r, &build))).count().saturating_sub(report.skipped),
+    };
+    if !launched.watched {
+        eprintln!(
+            "submitted; watch with `learner sweep status {}`, aggregate with `learner sweep aggregate {}`",
+            dir.display(),
+            dir.display()
+        );
+        return Ok(report);
     }
     report.interrupted |= launch::STOP.load(std::sync::atomic::Ordering::SeqCst);
     report.figures = aggregate_and_plot(&spec, &plan, &dir)?;
@@ -230,6 +175,16 @@ pub fn run_sweep(o: &SweepOptions) -> Result<SweepReport, SweepError> {
     Ok(report)
 }
 
+/// `--dry-run`: each cell's resolved b_δt, m_δt and batch time.
+fn print_cells(plan: &Plan) {
+    for c in &plan.cells {
+        eprintln!(
+            "  {:<48} b_δt {:>6}  m_δt {:>5}  batch time {:>7.3} s",
+            c.key, c.batch_size_dt, c.minibatch_size_dt, c.batch_time_s
+        );
+    }
+}
+
 /// `summary.csv`, `runs.csv`, `curves.csv` and the figure from the finished runs.
 pub fn aggregate_and_plot(spec: &Spec, plan: &Plan, dir: &Path) -> Result<Vec<PathBuf>, SweepError> {
     let summary = aggregate::aggregate(plan, &dir.join("runs"))?;
@@ -240,8 +195,6 @@ pub fn aggregate_and_plot(spec: &Spec, plan: &Plan, dir: &Path) -> Result<Vec<Pa
         Ok(Vec::new())
     }
 }
-
-use super::state::io;
 
 fn write_sweep_json(dir: &Path, spec: &Spec, plan: &Plan, o: &SweepOptions) -> Result<(), SweepError> {
     let v = serde_json::json!({
@@ -256,7 +209,7 @@ fn write_sweep_json(dir: &Path, spec: &Spec, plan: &Plan, o: &SweepOptions) -> R
     });
     let p = dir.join("sweep.json");
     let bytes = serde_json::to_vec_pretty(&v).map_err(|e| io("serialise", &p)(std::io::Error::other(e)))?;
-    super::state::write_atomic(&p, &bytes)
+    write_atomic(&p, &bytes)
 }
 
 fn write_outputs(dir: &Path, plan: &Plan, s: &Summary) -> Result<(), SweepError> {
@@ -265,27 +218,7 @@ fn write_outputs(dir: &Path, plan: &Plan, s: &Summary) -> Result<(), SweepError>
         ("runs.csv", aggregate::runs_csv(plan, s)),
         ("curves.csv", aggregate::curves_csv(s)),
     ] {
-        super::state::write_atomic(&dir.join(name), text.as_bytes())?;
+        write_atomic(&dir.join(name), text.as_bytes())?;
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::projection;
-
-    #[test]
-    fn projection_of_nothing_left_reads_zero_core_hours() {
-        let p = projection(&[], 1, 2, 2, None);
-        assert!(p.starts_with("0 runs, 0s of run time") && p.ends_with(" 0.0 core-hours"), "{p}");
-        // Two 1800 s runs at 2 cores each on one 2-core node: one at a time, 1 h wall, 2 core-hours.
-        let p = projection(&[1800.0, 1800.0], 1, 2, 2, None);
-        assert!(p.contains("(1 at a time)") && p.ends_with(" 2.0 core-hours"), "{p}");
-        // 864 s at 2 cores is 0.48 core-hours, not "0"; 100 h stays whole.
-        assert!(projection(&[864.0], 1, 2, 2, None).ends_with(" 0.5 core-hours"));
-        // 3 cores a run on a 2-core node: never "1 at a time".
-        let p = projection(&[60.0; 4], 1, 2, 3, None);
-        assert!(p.contains("cannot start") && !p.contains("at a time"), "{p}");
-        assert!(projection(&[180_000.0], 1, 2, 2, None).ends_with(" 100 core-hours"));
-    }
 }

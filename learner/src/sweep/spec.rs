@@ -8,7 +8,8 @@ use common::config::{Overrides, Resolved, RunConfig, Task};
 use common::hparams::Scheme;
 use serde::{Deserialize, Serialize};
 
-use super::SweepError;
+use super::cost::RunCost;
+use super::error::SweepError;
 
 /// The b/m ratio of the paper's defaults (2000/50, 4000/100): m follows b as
 /// `round(b / 40)` unless a spec gives `minibatch_size` or `batch_to_minibatch`. m is a whole
@@ -41,11 +42,32 @@ pub struct Spec {
     /// Slurm settings for `--launcher slurm` (partition, account, QoS, extra sbatch
     /// options, concurrency, memory, time factor); command-line flags override them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub slurm: Option<super::launch::slurm::SlurmSpec>,
+    pub slurm: Option<SlurmSpec>,
 }
 
 fn default_config_dir() -> PathBuf {
     PathBuf::from("configs")
+}
+
+/// Slurm settings a spec may carry (`[slurm]`); command-line flags override them.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlurmSpec {
+    /// `--partition`.
+    pub partition: Option<String>,
+    /// `--account`.
+    pub account: Option<String>,
+    /// `--qos`.
+    pub qos: Option<String>,
+    /// Extra `sbatch` options, one per item (`"--constraint=avx512"`).
+    #[serde(default)]
+    pub sbatch: Vec<String>,
+    /// Most array tasks at a time (`--array=…%K`).
+    pub max_concurrent: Option<usize>,
+    /// `--mem` per task in MiB [default: 1024 + 512 per actor].
+    pub mem_mb: Option<u64>,
+    /// Time limit per task = the cost model's estimate of the longest run × this + 5 min [default: 3].
+    pub time_factor: Option<f64>,
 }
 
 /// How the figure is shaped.
@@ -258,7 +280,7 @@ pub struct Cell {
     /// Batch time δt·b_δt in seconds, as resolved.
     pub batch_time_s: f64,
     /// What the run time depends on (for the estimate).
-    pub cost: super::RunCost,
+    pub cost: RunCost,
     /// Actor processes per run (a run needs 1 + actors cores).
     pub actors: usize,
 }
@@ -500,7 +522,7 @@ impl Spec {
             batch_size_dt: r.hp.batch_size,
             minibatch_size_dt: r.hp.minibatch_size,
             batch_time_s: c.cycle_time_ms * r.hp.batch_size as f64 / 1000.0,
-            cost: super::RunCost {
+            cost: RunCost {
                 task: c.task,
                 action_repeat: r.action_repeat,
                 batch_size: r.hp.batch_size,

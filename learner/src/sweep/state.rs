@@ -11,12 +11,16 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::error::{SweepError, io};
 use super::spec::RunPlan;
-use super::{DONE_MARKER, SweepError};
 
-pub(crate) fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> SweepError {
-    let path = path.to_owned();
-    move |source| SweepError::Io { what, path, source }
+/// Name of the completion marker written into a run folder after a successful exit.
+pub const DONE_MARKER: &str = "done";
+
+/// Whether the run folder holds a finished run: the final `checkpoint.json` and the
+/// sweep's `done` marker.
+pub fn is_done(run_dir: &Path) -> bool {
+    run_dir.join(DONE_MARKER).is_file() && run_dir.join("checkpoint.json").is_file()
 }
 
 /// Writes `bytes` to `path` through a temporary file and a rename (readers see the old
@@ -136,7 +140,7 @@ impl Marker {
 /// Whether `run` finished in `runs_dir` with the flags the plan gives it now (any build).
 pub fn run_finished(runs_dir: &Path, run: &RunPlan) -> bool {
     let dir = runs_dir.join(&run.run_id);
-    super::is_done(&dir) && Marker::read(&dir).is_some_and(|m| m.args == run.args)
+    is_done(&dir) && Marker::read(&dir).is_some_and(|m| m.args == run.args)
 }
 
 /// Where a planned run stands, read from the sweep folder alone.
@@ -235,7 +239,7 @@ impl SweepDir {
         if let Some(holder) = self.holder(&run.run_id) {
             return RunState::Running { holder };
         }
-        if super::is_done(&dir)
+        if is_done(&dir)
             && let Some(m) = Marker::read(&dir)
         {
             if m.args != run.args {

@@ -5,12 +5,13 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use super::SweepError;
+use super::cost::fmt_duration;
+use super::error::SweepError;
 use super::launch::JobFile;
 use super::launch::slurm;
+use super::schedule;
 use super::spec::Spec;
 use super::state::{Audit, Mixing, RunState};
-use super::{fmt_duration, schedule};
 
 /// The status report of sweep folder `dir`.
 pub fn report(dir: &Path) -> Result<String, SweepError> {
@@ -95,7 +96,7 @@ pub fn report(dir: &Path) -> Result<String, SweepError> {
 pub fn aggregate(dir: &Path, allow_mixed_builds: bool) -> Result<String, SweepError> {
     let jf = JobFile::load(dir)?;
     let p = dir.join("sweep.json");
-    let text = std::fs::read_to_string(&p).map_err(super::state::io("read", &p))?;
+    let text = std::fs::read_to_string(&p).map_err(super::error::io("read", &p))?;
     let bad = |m: String| SweepError::Spec { origin: p.display().to_string(), message: m };
     let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let spec: Spec = serde_json::from_value(v["spec"].clone()).map_err(|e| bad(format!("spec: {e}")))?;
@@ -115,7 +116,7 @@ pub fn aggregate(dir: &Path, allow_mixed_builds: bool) -> Result<String, SweepEr
     let audit = Audit::of(&sd, &plan.runs, &jf.build);
     audit.settle(&sd, &jf.build, Mixing { allow_mixed_builds, replace: false })?;
     let figures = schedule::aggregate_and_plot(&spec, &plan, dir)?;
-    let done = plan.runs.iter().filter(|r| schedule::run_finished(&sd.runs(), r)).count();
+    let done = plan.runs.iter().filter(|r| super::state::run_finished(&sd.runs(), r)).count();
     Ok(format!(
         "aggregated {done} of {} finished runs into {}{}",
         plan.runs.len(),

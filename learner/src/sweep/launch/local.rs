@@ -7,8 +7,37 @@ use std::sync::atomic::Ordering;
 use std::sync::{Mutex, mpsc};
 use std::time::{Duration, Instant};
 
-use super::{JobFile, JobOutcome, STOP, run_job};
-use crate::sweep::{fmt_duration, jobs_speedup};
+use super::{Backend, JobFile, JobOutcome, Launched, STOP, run_job};
+use crate::sweep::cost::{fmt_duration, jobs_speedup};
+use crate::sweep::error::SweepError;
+
+/// The local backend: `jobs` runs at a time on this machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Local {
+    /// Runs at a time.
+    pub jobs: usize,
+}
+
+impl Backend for Local {
+    fn estimate(&self, pending_s: f64, all_s: f64) -> String {
+        let jobs = self.jobs;
+        format!(
+            "estimated {} at --jobs {jobs} ({} at --jobs 1, {} for all runs)",
+            fmt_duration(pending_s / jobs_speedup(jobs)),
+            fmt_duration(pending_s),
+            fmt_duration(all_s)
+        )
+    }
+
+    fn preview(&self, _jf: &JobFile, _left: &[f64]) {}
+
+    fn launch(&self, jf: &JobFile, pending: &[usize], done_before: usize) -> Result<Launched, SweepError> {
+        let r = run(jf, pending, self.jobs, done_before);
+        let mut failed = r.failed;
+        failed.extend(r.claimed.iter().map(|id| format!("{id} (being run by another process)")));
+        Ok(Launched { ran: Some(r.ran), failed, watched: true, ..Launched::default() })
+    }
+}
 
 /// What the local backend did.
 #[derive(Debug, Clone, Default)]

@@ -15,10 +15,11 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use super::SweepError;
 use super::aggregate;
+use super::cost::estimate_s;
+use super::error::{SweepError, io};
 use super::spec::{Plan, RunPlan};
-use super::state::{Build, Marker, SweepDir, io, write_atomic};
+use super::state::{Build, Marker, SweepDir, is_done, write_atomic};
 
 /// Set by SIGINT/SIGTERM: launchers stop starting runs, running learners get SIGTERM.
 pub static STOP: AtomicBool = AtomicBool::new(false);
@@ -26,6 +27,40 @@ pub static STOP: AtomicBool = AtomicBool::new(false);
 /// Installs the handler that sets [`STOP`] (a second install, as in tests, is not an error).
 pub fn install_stop_handler() {
     let _ = ctrlc::set_handler(|| STOP.store(true, Ordering::SeqCst));
+}
+
+/// One engine that runs a sweep's pending jobs: [`local::Local`] (`--jobs N` child
+/// processes on this machine) or [`slurm::Slurm`] (one job array). `run_sweep` talks to
+/// the engine only through this.
+pub trait Backend {
+    /// The time estimate of the sweep's opening line, from `pending_s` seconds of run time
+    /// left and `all_s` for every run of the plan.
+    fn estimate(&self, pending_s: f64, all_s: f64) -> String;
+
+    /// Prints what the engine adds to the plan before anything runs (Slurm: the cost
+    /// model's wall time on the cluster); `left` holds the pending runs' estimates.
+    fn preview(&self, jf: &JobFile, left: &[f64]);
+
+    /// Runs jobs `pending` of `jf` (`done_before` finished earlier, for progress lines).
+    fn launch(&self, jf: &JobFile, pending: &[usize], done_before: usize) -> Result<Launched, SweepError>;
+}
+
+/// What a [`Backend`] did with the pending jobs.
+#[derive(Debug, Clone, Default)]
+pub struct Launched {
+    /// Runs it finished; `None` when they are to be counted in the sweep folder (Slurm's
+    /// tasks ran them in other processes).
+    pub ran: Option<usize>,
+    /// Runs that did not finish (run ids, with why where it is not a failure).
+    pub failed: Vec<String>,
+    /// Slurm: runs submitted (resubmissions counted).
+    pub submitted: usize,
+    /// Slurm: array job ids submitted.
+    pub arrays: Vec<String>,
+    /// A signal stopped the watch (submitted tasks keep running).
+    pub interrupted: bool,
+    /// The jobs were watched to their end; `false`: submitted only, nothing to aggregate yet.
+    pub watched: bool,
 }
 
 /// Name of the job description in the sweep folder.
@@ -76,7 +111,7 @@ impl JobFile {
                     args: r.args.clone(),
                     actors: c.actors,
                     physics_steps: r.physics_steps,
-                    estimate_s: super::estimate_s(r.physics_steps, &c.cost),
+                    estimate_s: estimate_s(r.physics_steps, &c.cost),
                 }
             })
             .collect();
@@ -164,7 +199,7 @@ pub fn run_job(jf: &JobFile, i: usize, launcher: &str, stop: &AtomicBool) -> Res
         return Ok(JobOutcome::Claimed(sd.holder(&job.run_id).unwrap_or_default()));
     };
     let dir = sd.run_dir(&job.run_id);
-    if super::is_done(&dir)
+    if is_done(&dir)
         && let Some(m) = Marker::read(&dir)
     {
         if m.args == job.args && m.build.same_as(&jf.build) {

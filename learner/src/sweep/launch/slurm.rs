@@ -10,36 +10,17 @@ use std::process::Command;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use serde::{Deserialize, Serialize};
+use super::{Backend, JobFile, Launched, STOP};
+use crate::sweep::cost::{fmt_duration, projection};
+use crate::sweep::error::{SweepError, io};
+use crate::sweep::state::{RunState, SweepDir, write_atomic};
 
-use super::{JobFile, STOP};
-use crate::sweep::SweepError;
-use crate::sweep::fmt_duration;
-use crate::sweep::state::{RunState, SweepDir, io, write_atomic};
+/// The spec's `[slurm]` table, declared with the spec (which holds it) and named here too,
+/// where the options it fills are.
+pub use crate::sweep::spec::SlurmSpec;
 
 /// Name of the submitted script in the sweep folder.
 pub const SCRIPT: &str = "sweep.sbatch";
-
-/// Slurm settings a spec may carry (`[slurm]`); command-line flags override them.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SlurmSpec {
-    /// `--partition`.
-    pub partition: Option<String>,
-    /// `--account`.
-    pub account: Option<String>,
-    /// `--qos`.
-    pub qos: Option<String>,
-    /// Extra `sbatch` options, one per item (`"--constraint=avx512"`).
-    #[serde(default)]
-    pub sbatch: Vec<String>,
-    /// Most array tasks at a time (`--array=…%K`).
-    pub max_concurrent: Option<usize>,
-    /// `--mem` per task in MiB [default: 1024 + 512 per actor].
-    pub mem_mb: Option<u64>,
-    /// Time limit per task = the cost model's estimate of the longest run × this + 5 min [default: 3].
-    pub time_factor: Option<f64>,
-}
 
 /// How to submit and watch.
 #[derive(Debug, Clone, PartialEq)]
@@ -203,17 +184,31 @@ fn jobs_csv(d: &Path) -> PathBuf {
 /// The arrays submitted for a sweep folder so far.
 pub fn submitted(d: &Path) -> Vec<Submitted> {
     let text = std::fs::read_to_string(jobs_csv(d)).unwrap_or_default();
-    text.lines()
-        .skip(1)
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
+    let mut rows = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
+    rows.records()
+        .filter_map(|f| {
+            let f = f.ok()?;
             Some(Submitted {
-                job_id: f.first()?.to_string(),
+                job_id: f.get(0)?.to_string(),
                 base: f.get(1)?.parse().ok()?,
                 indices: f.get(2)?.replace(' ', ","),
             })
         })
         .collect()
+}
+
+/// `slurm/jobs.csv` (its text so far, or nothing) with the row of array `job_id` added;
+/// the indices are written with spaces for commas, as every build has written them.
+fn jobs_csv_with(so_far: Option<String>, job_id: &str, base: usize, chunk: &[usize]) -> csv::Result<Vec<u8>> {
+    let new = so_far.is_none();
+    let mut w = csv::Writer::from_writer(so_far.unwrap_or_default().into_bytes());
+    if new {
+        w.write_record(["job_id", "base", "indices", "submitted_unix"])?;
+    }
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |t| t.as_secs());
+    w.write_record([job_id, &base.to_string(), &ranges(chunk).replace(',', " "), &now.to_string()])?;
+    w.flush()?;
+    w.into_inner().map_err(|e| e.into_error().into())
 }
 
 fn max_array_size() -> usize {
@@ -399,10 +394,9 @@ pub fn submit(jf: &JobFile, o: &SlurmOptions, indices: &[usize]) -> Result<Vec<S
         let copy = sdir.join(format!("{job_id}.sbatch"));
         std::fs::write(&copy, &text).map_err(io("write", &copy))?;
         let csv = jobs_csv(d);
-        let mut lines = std::fs::read_to_string(&csv).unwrap_or_else(|_| "job_id,base,indices,submitted_unix\n".into());
-        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |t| t.as_secs());
-        let _ = writeln!(lines, "{job_id},{base},{},{now}", ranges(chunk).replace(',', " "));
-        write_atomic(&csv, lines.as_bytes())?;
+        let lines = jobs_csv_with(std::fs::read_to_string(&csv).ok(), &job_id, base, chunk)
+            .map_err(|e| io("write", &csv)(e.into()))?;
+        write_atomic(&csv, &lines)?;
         eprintln!(
             "submitted array job {job_id}: {} runs ({}), {} cores, {} MiB, {} min each",
             chunk.len(),
@@ -689,6 +683,54 @@ pub fn run(jf: &JobFile, o: &SlurmOptions) -> Result<SlurmReport, SweepError> {
         eprintln!("nothing to submit: every run of {} is done or in the queue", jf.sweep_dir.display());
     }
     Ok(rep)
+}
+
+/// The Slurm backend: the options (flags over the spec's `[slurm]` table) and, for the cost
+/// model's projection, the cluster as (nodes, cores per node) [default: from `sinfo`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Slurm {
+    /// How to submit and watch.
+    pub options: SlurmOptions,
+    /// `--nodes`, `--cores-per-node`.
+    pub cluster: Option<(usize, usize)>,
+}
+
+impl Backend for Slurm {
+    fn estimate(&self, pending_s: f64, all_s: f64) -> String {
+        format!("{} of run time ({} for all runs)", fmt_duration(pending_s), fmt_duration(all_s))
+    }
+
+    fn preview(&self, jf: &JobFile, left: &[f64]) {
+        let so = &self.options;
+        let cpus = so.cpus(jf);
+        let cluster = match self.cluster {
+            Some(c) => Some(vec![c.1; c.0]),
+            None => cluster_nodes(so.spec.partition.as_deref()).ok(),
+        };
+        match cluster {
+            Some(nodes) if !nodes.is_empty() => {
+                let cores = nodes.iter().copied().max().unwrap_or(1);
+                eprintln!(
+                    "cost model, this sweep: {}",
+                    projection(left, nodes.len(), cores, cpus, so.spec.max_concurrent)
+                );
+            }
+            _ => eprintln!("cost model: no cluster size (sinfo did not answer; pass --nodes and --cores-per-node)"),
+        }
+    }
+
+    fn launch(&self, jf: &JobFile, _pending: &[usize], _done_before: usize) -> Result<Launched, SweepError> {
+        // The queue and the folders say what is pending: `run` submits what neither shows done.
+        let r = run(jf, &self.options)?;
+        Ok(Launched {
+            ran: None,
+            failed: r.failed,
+            submitted: r.submitted,
+            arrays: r.arrays,
+            interrupted: r.interrupted,
+            watched: self.options.wait,
+        })
+    }
 }
 
 /// Cores per node of the cluster's (or `partition`'s) nodes, from `sinfo`.
