@@ -93,7 +93,10 @@ fn architecture_index(text: &str) -> Vec<String> {
         if let Some(rest) = line.strip_prefix("- `").filter(|_| inside)
             && let Some((path, tail)) = rest.split_once('`')
         {
-            assert!(tail.starts_with(" — ") && tail.len() > 5, "ARCHITECTURE.md: `{path}` needs a line saying what it holds");
+            assert!(
+                tail.starts_with(" — ") && tail.len() > 5,
+                "ARCHITECTURE.md: `{path}` needs a line saying what it holds"
+            );
             v.push(path.to_owned());
         }
     }
