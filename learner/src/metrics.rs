@@ -205,7 +205,9 @@ impl RunFiles {
             let p = dir.join(name);
             let f = File::create(&p).map_err(io("create", &p))?;
             let mut w = BufWriter::new(f);
-            writeln!(w, "{header}").map_err(io("write", &p))?;
+            // On disk at once: a learner killed before its first row still leaves the header,
+            // which a resumed run's appended rows rely on.
+            writeln!(w, "{header}").and_then(|()| w.flush()).map_err(io("write", &p))?;
             Ok(Mutex::new(w))
         };
         Ok(RunFiles {
@@ -235,9 +237,10 @@ impl RunFiles {
             metrics: append("metrics.csv")?,
             audit: append("batches.csv")?,
             rejections: {
-                // Run folders from before per-sample refusal records have none yet.
+                // Run folders from before per-sample refusal records have none yet, and a
+                // learner killed before its header reached the disk left an empty one.
                 let p = dir.join("rejections.csv");
-                if !p.exists() {
+                if std::fs::metadata(&p).map_or(true, |m| m.len() == 0) {
                     write_bytes_atomic(&p, format!("{REJECTIONS_HEADER}\n").as_bytes()).map_err(io("write", &p))?;
                 }
                 append("rejections.csv")?
@@ -319,5 +322,35 @@ impl RunFiles {
         )
         .and_then(|()| w.flush())
         .map_err(io("write", &p))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The three CSV headers are on disk as soon as the run folder is made, before any row
+    /// and without a flush or drop (a SIGKILLed learner leaves them), and a resume of a
+    /// folder whose `rejections.csv` is empty writes its header before appending.
+    #[test]
+    fn headers_reach_the_disk_at_once_and_a_resume_restores_an_empty_rejections_header() {
+        let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/reacher.toml"));
+        let r = common::config::RunConfig::load(path, &Default::default())
+            .expect("configs/reacher.toml loads")
+            .resolve()
+            .expect("resolves");
+        let runs = std::env::temp_dir().join(format!("dtppo-metrics-headers-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&runs);
+        let files = RunFiles::create(&runs, "r", &r).expect("run folder");
+        let read = |name: &str| std::fs::read_to_string(runs.join("r").join(name)).expect("readable");
+        assert_eq!(read("rejections.csv"), format!("{REJECTIONS_HEADER}\n"));
+        assert_eq!(read("batches.csv"), format!("{AUDIT_HEADER}\n"));
+        assert_eq!(read("metrics.csv"), format!("{}\n", metrics_header()));
+        std::mem::forget(files);
+        std::fs::write(runs.join("r").join("rejections.csv"), "").expect("empty it");
+        let again = RunFiles::reopen(&runs, "r", 0).expect("reopens");
+        drop(again);
+        assert_eq!(read("rejections.csv"), format!("{REJECTIONS_HEADER}\n"));
+        let _ = std::fs::remove_dir_all(&runs);
     }
 }
