@@ -23,13 +23,11 @@ pub fn is_done(run_dir: &Path) -> bool {
     run_dir.join(DONE_MARKER).is_file() && run_dir.join("checkpoint.json").is_file()
 }
 
-/// Writes `bytes` to `path` through a temporary file and a rename (readers see the old
-/// file or the new one, never half of one).
+/// Writes `bytes` to `path` with the project's one atomic writer
+/// ([`common::atomic::write_bytes_atomic`]: temporary file, fsync, rename, fsync of the
+/// folder), so readers see the old file or the new one, never half of one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SweepError> {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp.{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(io("write", &tmp))?;
-    std::fs::rename(&tmp, path).map_err(io("rename into place", path))
+    common::atomic::write_bytes_atomic(path, bytes).map_err(io("write", path))
 }
 
 /// The code that ran a run: the commit the learner was built from and a digest of the
