@@ -515,8 +515,7 @@ pub struct FnSpan {
 pub fn functions(path: &Path, code: &str) -> Vec<FnSpan> {
     let b = code.as_bytes();
     let mut v = Vec::new();
-    for (k, &(pos, id)) in idents(code).iter().enumerate() {
-        let _ = k;
+    for (pos, id) in idents(code) {
         if id != "fn" {
             continue;
         }
@@ -577,17 +576,6 @@ pub fn long_functions(workspace: &Path, members: &[&str], max: usize) -> std::io
     }
     v.sort_by(|a, b| b.lines.cmp(&a.lines).then(a.path.cmp(&b.path)));
     Ok(v)
-}
-
-/// Every source file of the module trees of `members`, relative to the workspace.
-pub fn source_files(workspace: &Path, members: &[&str]) -> std::io::Result<Vec<PathBuf>> {
-    let mut all = BTreeSet::new();
-    for root in crate_roots(workspace, members) {
-        for f in CrateTree::read(workspace, &root)?.files.into_values() {
-            all.insert(f.path);
-        }
-    }
-    Ok(all.into_iter().collect())
 }
 
 /// The workspace members whose source the checks read.
