@@ -66,10 +66,19 @@ test:
 ## Measure every stage and end to end; writes bench/results.json, docs/benchmarks.md and the
 ## generated speed blocks of README.md and docs/learner-profile.md. BENCH_ARGS=--quick for a
 ## short pass (no 10 M-step run); BENCH_ARGS=--render-only regenerates the documents only.
+## BASELINE=<commit or folder>: old against new instead: that build's stages and this one's run
+## alternately (BENCH_ARGS="--pairs N --quick --stage NAME" narrow it), the speed ratio of every
+## stage goes to bench/compare/<old>-<new>.json and docs/benchmarks.md.
 BENCH_ARGS ?=
+BASELINE   ?=
 bench:
 	$(CARGO) build --release --workspace --bins
+ifeq ($(BASELINE),)
 	$(BIN)/dtppo-bench $(BENCH_ARGS)
+else
+	$(BIN)/dtppo-bench --baseline $(BASELINE) $(BENCH_ARGS)
+	$(BIN)/dtppo-bench --render-only
+endif
 
 fmt:
 	$(CARGO) fmt --all

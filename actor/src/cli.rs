@@ -118,8 +118,6 @@ pub fn main() -> ExitCode {
 }
 
 fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
-    // A bad DTPPO_KERNEL is an error here, before any product runs.
-    common::kernel::init_from_env()?;
     match cli.command {
         Cmd::Robot(a) => a.run(),
         Cmd::Run(a) => {

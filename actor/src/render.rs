@@ -225,21 +225,21 @@ impl Episode {
     pub fn write(&self, out: &Path) -> Result<(), RenderError> {
         let ext = out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
         let io = |source| RenderError::Io { path: out.display().to_string(), source };
+        // Encoded in memory, then written whole (`common::atomic`): a killed render never
+        // leaves half a picture under the name.
+        let mut bytes = Vec::new();
         match ext.as_deref() {
-            Some("svg") => std::fs::write(out, self.svg()).map_err(io),
+            Some("svg") => bytes = self.svg().into_bytes(),
             Some("png") => {
                 let canvas = self.raster(self.frames.len() - 1, true);
-                let file = std::io::BufWriter::new(std::fs::File::create(out).map_err(io)?);
-                let mut enc = png::Encoder::new(file, W as u32, H as u32);
+                let mut enc = png::Encoder::new(&mut bytes, W as u32, H as u32);
                 enc.set_color(png::ColorType::Indexed);
                 enc.set_depth(png::BitDepth::Eight);
                 enc.set_palette(PALETTE.concat());
                 enc.write_header()?.write_image_data(&canvas.px)?;
-                Ok(())
             }
             Some("gif") => {
-                let file = std::io::BufWriter::new(std::fs::File::create(out).map_err(io)?);
-                let mut enc = gif::Encoder::new(file, W as u16, H as u16, &PALETTE.concat())?;
+                let mut enc = gif::Encoder::new(&mut bytes, W as u16, H as u16, &PALETTE.concat())?;
                 enc.set_repeat(gif::Repeat::Infinite)?;
                 // At most ~250 frames: long pendulum episodes skip agent steps.
                 let every = self.frames.len().div_ceil(250).max(1);
@@ -256,10 +256,10 @@ impl Episode {
                     };
                     enc.write_frame(&frame)?;
                 }
-                Ok(())
             }
-            _ => Err(RenderError::Format(out.display().to_string())),
+            _ => return Err(RenderError::Format(out.display().to_string())),
         }
+        common::atomic::write_bytes_atomic(out, &bytes).map_err(io)
     }
 
     /// The picture up to frame `upto`; `ghosts` also draws earlier poses faintly.

@@ -50,13 +50,8 @@ pub enum ActorError {
     #[error(transparent)]
     Service(#[from] wire::ServiceError),
     /// An iceoryx2 port operation failed.
-    #[error("iceoryx2 {what} failed: {message}")]
-    Ipc {
-        /// What was being done.
-        what: &'static str,
-        /// What iceoryx2 said.
-        message: String,
-    },
+    #[error(transparent)]
+    Ipc(#[from] wire::IpcError),
     /// The actor id is not part of the run.
     #[error("actor id {actor_id} is not part of this run: allowed 0..{actors}")]
     ActorId {
@@ -88,7 +83,7 @@ pub enum ActorError {
 }
 
 fn ipc(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> ActorError {
-    move |e| ActorError::Ipc { what, message: format!("{e:?}") }
+    move |e| wire::ipc_error(what)(e).into()
 }
 
 /// How an actor run ended without error.
@@ -137,6 +132,15 @@ impl Sampler {
     }
 }
 
+/// What a share is stepped with: the environment under its action repeat, the policy's
+/// sampler, the run and the index the next kept transition takes.
+struct Stepping<'s, E: crate::env::Env> {
+    stepper: &'s mut Repeated<E>,
+    sampler: &'s mut Sampler,
+    r: &'s Resolved,
+    next_index: &'s mut u64,
+}
+
 /// Collects one share into `slots` and sets the header's episode statistics, bootstrap
 /// observation and (under `protocol = "paper"`) the discarded surplus.
 ///
@@ -146,14 +150,12 @@ impl Sampler {
 /// surplus still counts in the episode statistics (it was played); its physics steps are
 /// reported so the learner counts them against the budget.
 fn collect_share<'a, E: crate::env::Env>(
-    stepper: &mut Repeated<E>,
-    sampler: &mut Sampler,
-    r: &Resolved,
-    next_index: &mut u64,
+    s: Stepping<'_, E>,
     header: &mut RolloutHeader,
     slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
 ) -> Written {
-    let w = collect(stepper, sampler, r, next_index, header, slots);
+    let Stepping { stepper, sampler, r, next_index } = s;
+    let w = collect(Stepping { stepper, sampler, r, next_index }, header, slots);
     // The last kept transition bootstraps from its own next observation (not, as in the
     // authors' code, from the buffer's last one: see ppo-defaults.md).
     header.bootstrap_obs = [0.0; MAX_OBS];
@@ -197,13 +199,11 @@ struct Written {
 /// `slots` and the share's episode statistics into `header`; hashes every transition as
 /// written.
 fn collect<'a, E: crate::env::Env>(
-    stepper: &mut Repeated<E>,
-    sampler: &mut Sampler,
-    r: &Resolved,
-    next_index: &mut u64,
+    s: Stepping<'_, E>,
     header: &mut RolloutHeader,
     slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
 ) -> Written {
+    let Stepping { stepper, sampler, r, next_index } = s;
     let mut final_obs = [0f32; MAX_OBS];
     let mut w = Written { digest: ShareDigest::new(), physics_steps: 0, ended: false };
     for slot in slots {
@@ -253,7 +253,7 @@ fn replay<E: crate::env::Env>(
             return Err(ActorError::Replay(format!("version {v} has {} weights", rec.weights.len())));
         }
         let mut header = RolloutHeader::default();
-        collect_share(stepper, sampler, r, next_index, &mut header, scratch.iter_mut());
+        collect_share(Stepping { stepper, sampler, r, next_index }, &mut header, scratch.iter_mut());
     }
     tracing::info!(actor = args.actor_id, versions = args.replay_until, "replayed to resume");
     Ok(args.replay_until)
@@ -501,14 +501,9 @@ impl Actor<'_> {
             ..RolloutHeader::default()
         };
         let first_index = self.next_index;
-        let w = collect_share(
-            &mut self.stepper,
-            &mut self.sampler,
-            r,
-            &mut self.next_index,
-            &mut header,
-            sample.payload_mut().iter_mut(),
-        );
+        let stepping =
+            Stepping { stepper: &mut self.stepper, sampler: &mut self.sampler, r, next_index: &mut self.next_index };
+        let w = collect_share(stepping, &mut header, sample.payload_mut().iter_mut());
         *sample.user_header_mut() = header;
         // Recorded before sending: a share the learner may train on is always on record.
         self.record(SentLine::Share(SentShare {
@@ -658,7 +653,8 @@ mod tests {
         let mut slots = vec![std::mem::MaybeUninit::<Transition>::uninit(); 200];
         let mut header = RolloutHeader::default();
         let mut next = 0u64;
-        collect_share(&mut stepper, &mut sampler, &r, &mut next, &mut header, slots.iter_mut());
+        let stepping = Stepping { stepper: &mut stepper, sampler: &mut sampler, r: &r, next_index: &mut next };
+        collect_share(stepping, &mut header, slots.iter_mut());
         assert_eq!((header.discarded_transitions, header.discarded_physics_steps), (100, 800));
         assert_eq!((header.episodes, header.episode_length_sum), (2, 2400), "both episodes ended and count");
         assert_eq!(next, 200, "only kept transitions take indices");
@@ -684,7 +680,8 @@ mod tests {
         let mut slots = vec![std::mem::MaybeUninit::<Transition>::uninit(); 200];
         let mut header = RolloutHeader::default();
         let mut next = 0u64;
-        collect_share(&mut stepper, &mut sampler, &r, &mut next, &mut header, slots.iter_mut());
+        let stepping = Stepping { stepper: &mut stepper, sampler: &mut sampler, r: &r, next_index: &mut next };
+        collect_share(stepping, &mut header, slots.iter_mut());
         assert_eq!((header.discarded_transitions, header.discarded_physics_steps, header.episodes), (0, 0, 1));
         assert_eq!(&header.bootstrap_obs[..r.obs_dim], stepper.obs(), "the episode goes on from here");
         assert_ne!(stepper.obs()[6], 0.0, "mid-episode, the arm moves");

@@ -13,14 +13,20 @@ pub fn init_tracing() {
 }
 
 /// A binary's `main`: parses the flags with `parse` (which exits on bad flags, before any
-/// logging), sets up logging ([`init_tracing`]) and runs `dispatch`. An error is printed as
-/// `error: {e:#}` (with an `anyhow` error, its chain of causes) and exits with status 2.
+/// logging), sets up logging ([`init_tracing`]), fixes the kernel path
+/// ([`crate::kernel::init_from_env`]: a bad `DTPPO_KERNEL` is an error before any product
+/// runs) and runs `dispatch`. An error is printed as `error: {e:#}` (with an `anyhow`
+/// error, its chain of causes) and exits with status 2.
 pub fn main<C, E: std::fmt::Display>(
     parse: impl FnOnce() -> C,
     dispatch: impl FnOnce(C) -> Result<ExitCode, E>,
 ) -> ExitCode {
     let cli = parse();
     init_tracing();
+    if let Err(e) = crate::kernel::init_from_env() {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
     match dispatch(cli) {
         Ok(code) => code,
         Err(e) => {

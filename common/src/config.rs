@@ -6,11 +6,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-// Re-exported where callers found them before they moved down (below both this file and
-// `wire.rs`, which share them): a run configuration names its task and hashes itself.
-pub use crate::hash::fnv1a;
+use crate::hash::fnv1a;
 use crate::hparams::{self, BaseHyperParams, HyperParams, Scheme};
-pub use crate::task::Task;
+use crate::task::Task;
 use crate::wire::MAX_OBS;
 
 /// What a time-limit cut-off means for the value target.

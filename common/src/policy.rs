@@ -45,6 +45,22 @@ pub struct FlatLayout {
     pub len: usize,
 }
 
+impl FlatLayout {
+    /// The same layout starting at `start` instead of 0 (every offset and the end moved).
+    pub const fn shifted(self, start: usize) -> FlatLayout {
+        FlatLayout {
+            w1: start + self.w1,
+            b1: start + self.b1,
+            w2: start + self.w2,
+            b2: start + self.b2,
+            w3: start + self.w3,
+            b3: start + self.b3,
+            log_std: start + self.log_std,
+            len: start + self.len,
+        }
+    }
+}
+
 impl PolicyShape {
     /// Offsets of every block in the flat weights.
     pub const fn layout(&self) -> FlatLayout {

@@ -267,6 +267,22 @@ pub type WeightsService = iceoryx2::service::port_factory::publish_subscribe::Po
 /// Event service port factory.
 pub type EventService = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 
+/// An iceoryx2 port operation that failed: what was being done and what iceoryx2 said.
+/// The actor's, the robot actor's and the learner's errors all carry it.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2 {what} failed: {message}")]
+pub struct IpcError {
+    /// What was being done.
+    pub what: &'static str,
+    /// What iceoryx2 said.
+    pub message: String,
+}
+
+/// Turns an iceoryx2 error into an [`IpcError`] saying `what` was being done.
+pub fn ipc_error(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcError {
+    move |e| IpcError { what, message: format!("{e:?}") }
+}
+
 /// Failure to open or create a service.
 #[derive(Debug, thiserror::Error)]
 #[error("cannot open service {name}: {message}")]

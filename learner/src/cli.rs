@@ -352,8 +352,6 @@ pub fn main() -> ExitCode {
 }
 
 fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
-    // A bad DTPPO_KERNEL is an error here, before any product runs.
-    common::kernel::init_from_env()?;
     match cli.command {
         Cmd::Run(a) => run(a),
         Cmd::Hparams(a) => {

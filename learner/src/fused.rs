@@ -15,7 +15,7 @@
 //! Weights are `[d_in, d_out]` row-major like burn's `Linear`.
 
 use common::kernel::{self, col_sums, tanh_backward, tanh_in_place};
-use common::policy::{HIDDEN, PolicyShape};
+use common::policy::{FlatLayout, HIDDEN, PolicyShape};
 
 /// Hidden width (both layers of both nets are [`HIDDEN`] = [64, 64]).
 const H: usize = HIDDEN[0];
@@ -28,44 +28,45 @@ const HALF_LN_2PI: f32 = 0.918_938_5;
 /// in L2 whatever the batch size.
 const INFER_CHUNK: usize = 1024;
 
-/// Offsets of one MLP `d_in → 64 → 64 → d_out` inside the flat parameters.
+/// Offsets of one MLP `d_in → 64 → 64 → d_out` inside the flat parameters: the blocks
+/// `w1 b1 w2 b2 w3 b3` of [`common::policy`]'s flat layout (the one copy of those offsets),
+/// shifted to where the MLP starts; the MLP ends where that layout's `log_std` would start
+/// (`log_std` here is one past the last float of `b3`). The value net is laid out as a
+/// policy with one output and no log σ. The blocks are read through `Deref` (`at.w1`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct MlpAt {
     pub d_in: usize,
     pub d_out: usize,
-    pub w1: usize,
-    pub b1: usize,
-    pub w2: usize,
-    pub b2: usize,
-    pub w3: usize,
-    pub b3: usize,
-    /// One past the last float of `b3`.
-    pub end: usize,
+    blocks: FlatLayout,
+}
+
+impl std::ops::Deref for MlpAt {
+    type Target = FlatLayout;
+    fn deref(&self) -> &FlatLayout {
+        &self.blocks
+    }
 }
 
 impl MlpAt {
-    /// The MLP `d_in → 64 → 64 → d_out` whose first float is at `start`: the blocks
-    /// `w1 b1 w2 b2 w3 b3` of [`common::policy`]'s flat layout (the one copy of those
-    /// offsets), ending where that layout's `log_std` would start. The value net is laid out
-    /// as a policy with one output and no log σ.
+    /// The MLP `d_in → 64 → 64 → d_out` whose first float is at `start`.
     const fn new(start: usize, d_in: usize, d_out: usize) -> Self {
-        let l = PolicyShape { obs_dim: d_in, act_dim: d_out }.layout();
-        Self {
-            d_in,
-            d_out,
-            w1: start + l.w1,
-            b1: start + l.b1,
-            w2: start + l.w2,
-            b2: start + l.b2,
-            w3: start + l.w3,
-            b3: start + l.b3,
-            end: start + l.log_std,
-        }
+        let blocks = PolicyShape { obs_dim: d_in, act_dim: d_out }.layout().shifted(start);
+        Self { d_in, d_out, blocks }
+    }
+
+    /// The MLP's first float (its `w1`).
+    pub const fn start(&self) -> usize {
+        self.blocks.w1
+    }
+
+    /// One past the MLP's last float (the end of `b3`).
+    pub const fn end(&self) -> usize {
+        self.blocks.log_std
     }
 
     /// The same MLP with offsets relative to `base` (for a sub-slice starting there).
     fn rebased(self, base: usize) -> Self {
-        Self::new(self.w1 - base, self.d_in, self.d_out)
+        Self::new(self.blocks.w1 - base, self.d_in, self.d_out)
     }
 }
 
@@ -87,14 +88,14 @@ pub(crate) struct Layout {
 impl Layout {
     pub(crate) const fn new(obs_dim: usize, act_dim: usize) -> Self {
         let policy = MlpAt::new(0, obs_dim, act_dim);
-        let log_std = policy.end;
+        let log_std = policy.end();
         let value = MlpAt::new(log_std + act_dim, obs_dim, 1);
-        Self { obs_dim, act_dim, policy, log_std, value, len: value.end }
+        Self { obs_dim, act_dim, policy, log_std, value, len: value.end() }
     }
 
     /// Length of the policy's block (`[0, value.w1)`), [`common::policy::FlatLayout::len`].
     pub(crate) const fn policy_len(&self) -> usize {
-        self.value.w1
+        self.value.start()
     }
 }
 
@@ -294,7 +295,7 @@ fn mlp_forward(at: &MlpAt, p: &[f32], x: &[f32], n: usize, ws: &mut MlpBufs) {
     kernel::matmul(n, H, H, h2, H, h1, H, 1, &p[at.w2..at.b2], H, true); // [n, 64]
     tanh_in_place(h2);
     let out = &mut ws.out[..n * d_out];
-    fill_rows(out, &p[at.b3..at.end]);
+    fill_rows(out, &p[at.b3..at.end()]);
     kernel::matmul(n, d_out, H, out, d_out, h2, H, 1, &p[at.w3..at.b3], d_out, true); // [n, out]
 }
 
@@ -307,7 +308,7 @@ fn mlp_backward(at: &MlpAt, p: &[f32], x: &[f32], n: usize, ws: &mut MlpBufs, g:
     let (h1, h2, dy, dh) = (&mut h1[..n * H], &mut h2[..n * H], &dy[..n * d_out], &mut dh[..n * H]);
     // Layer 3: dW3 = h2ᵀ dy, db3 = Σ dy, dh2 = dy W3ᵀ.
     kernel::matmul(H, d_out, n, &mut g[at.w3..at.b3], d_out, h2, 1, H, dy, d_out, false); // [64, out]
-    col_sums(dy, &mut g[at.b3..at.end]);
+    col_sums(dy, &mut g[at.b3..at.end()]);
     transpose(&p[at.w3..at.b3], H, d_out, &mut wt[..d_out * H]);
     kernel::matmul(n, H, d_out, dh, H, dy, d_out, 1, &wt[..d_out * H], H, false); // [n, 64]
     // dz2 = dh2 ⊙ (1 − h2²), stored over h2 (h2 is not needed after this).
@@ -389,7 +390,7 @@ mod tests {
         let (v, at) = (l.value, c.len);
         let (w2, w3) = (at + 11 * 64 + 64, at + 11 * 64 + 64 + 64 * 64 + 64);
         assert_eq!(
-            [v.w1, v.b1, v.w2, v.b2, v.w3, v.b3, v.end, l.len],
+            [v.w1, v.b1, v.w2, v.b2, v.w3, v.b3, v.end(), l.len],
             [at, at + 11 * 64, w2, w2 + 64 * 64, w3, w3 + 64, w3 + 65, w3 + 65]
         );
     }

@@ -176,7 +176,7 @@ fn init_linear(rng: &mut ChaCha8Rng, w: &mut [f32], b: &mut [f32], last: bool) {
 
 /// Framework-default init of one MLP's blocks inside `p`.
 fn init_mlp(rng: &mut ChaCha8Rng, p: &mut [f32], at: &fused::MlpAt) {
-    let (w1, rest) = p[at.w1..at.end].split_at_mut(at.b1 - at.w1);
+    let (w1, rest) = p[at.w1..at.end()].split_at_mut(at.b1 - at.w1);
     let (b1, rest) = rest.split_at_mut(at.w2 - at.b1);
     let (w2, rest) = rest.split_at_mut(at.b2 - at.w2);
     let (b2, rest) = rest.split_at_mut(at.w3 - at.b2);

@@ -82,7 +82,7 @@ struct Envelope {
 
 fn checksum(state: &LearnerState) -> String {
     let body = serde_json::to_vec(state).expect("a LearnerState should always serialise");
-    format!("{:016x}", common::config::fnv1a(&body))
+    format!("{:016x}", common::hash::fnv1a(&body))
 }
 
 /// Checkpoint folder of a run.

@@ -124,8 +124,77 @@ fn kernel_section(kernel: &Value) -> String {
     s
 }
 
-/// `docs/benchmarks.md`.
-pub fn benchmarks_md(r: &Value) -> String {
+/// The machine's limits, and how the stages read against them (`calibrate.rs`).
+fn calibration_section(r: &Value) -> String {
+    let c = &r["calibration"];
+    let mut s = String::from("## The machine (calibration)\n\n");
+    let Some(one) = c["fma_gflops_one_core"].as_f64() else {
+        s += "Not measured: this results file predates the calibration stage.\n\n";
+        return s;
+    };
+    let num = |k: &str| c[k].as_f64().unwrap_or(f64::NAN);
+    let flags: Vec<&str> = c["cpu_flags"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
+    s += &format!(
+        "{}: FP32 FMA peak {one:.1} GFLOP/s on one core and {:.1} GFLOP/s on all {} ({} path, {} lanes); \
+         triad memory bandwidth {:.2} GB/s on one core and {:.2} GB/s on all. CPU flags: {}.\n\n",
+        c["what"].as_str().unwrap_or(""),
+        num("fma_gflops_all_cores"),
+        c["cores"],
+        c["fma_path"].as_str().unwrap_or("?"),
+        c["fp32_lanes"],
+        num("triad_gb_per_s_one_core"),
+        num("triad_gb_per_s_all_cores"),
+        flags.join(" "),
+    );
+    s += "To compare two results files from different machines, compare each stage's fraction of its \
+          machine's limit (the \"% of peak\" columns), not its raw figure: the learner and inference are \
+          bound by FMA throughput, the transport by memory bandwidth. The FLOP counts are the matrix \
+          products' multiply–adds only (`calibrate::flops_per_sample_epoch`, \
+          `calibrate::flops_per_inference`), so a fraction is an upper bound. For a speed change, compare \
+          builds on one machine in one run instead: `make bench BASELINE=<commit>` (\"Old against new\" \
+          below).\n\n";
+    s
+}
+
+/// `x` as a percentage of the calibration figure `key`, or "–".
+fn percent_of(r: &Value, key: &str, x: Option<f64>) -> String {
+    match (x, r["calibration"][key].as_f64()) {
+        (Some(x), Some(peak)) if peak > 0.0 => format!("{:.1} %", 100.0 * x / peak),
+        _ => "–".into(),
+    }
+}
+
+/// The old-against-new comparisons committed under `bench/compare/` (`make bench BASELINE=`).
+pub fn comparisons_section(comparisons: &[Value]) -> String {
+    let mut s = String::from("\n## Old against new (`make bench BASELINE=<commit or folder>`)\n\n");
+    if comparisons.is_empty() {
+        s += "No comparison is committed yet.\n";
+    }
+    for c in comparisons {
+        s += &format!("\n### `{}` → `{}`\n\n", c["old"].as_str().unwrap_or("?"), c["new"].as_str().unwrap_or("?"));
+        s += &crate::bench_compare::compare_md(c);
+    }
+    s
+}
+
+/// Every comparison file under `root/bench/compare/`, in file-name order.
+pub fn committed_comparisons(root: &std::path::Path) -> Result<Vec<Value>, String> {
+    let dir = root.join("bench/compare");
+    let Ok(entries) = std::fs::read_dir(&dir) else { return Ok(Vec::new()) };
+    let mut paths: Vec<_> =
+        entries.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "json")).collect();
+    paths.sort();
+    paths
+        .iter()
+        .map(|p| {
+            let text = std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))
+        })
+        .collect()
+}
+
+/// `docs/benchmarks.md`: the results `r` and the committed `comparisons`.
+pub fn benchmarks_md(r: &Value, comparisons: &[Value]) -> String {
     let mut s = String::new();
     s += "# Benchmarks\n\n";
     s += "Written by `make bench` (`dtppo-bench`, tests/src/bin/bench.rs) from `bench/results.json`; do not \
@@ -134,12 +203,16 @@ pub fn benchmarks_md(r: &Value) -> String {
     s += &provenance(r);
     s += "\n\nEach figure: median (min–max) over repetitions.\n\n";
 
+    s += &calibration_section(r);
     s += &env_section(r);
     s += "## Actor inference\n\n";
+    let inference_flops =
+        r["inference"]["ns_per_step"]["median"].as_f64().map(|ns| crate::calibrate::flops_per_inference() / ns);
     s += &format!(
-        "{}: {} ns per agent step.\n\n",
+        "{}: {} ns per agent step ({} of one core's FMA peak).\n\n",
         r["inference"]["what"].as_str().unwrap_or(""),
-        spread(&r["inference"]["ns_per_step"])
+        spread(&r["inference"]["ns_per_step"]),
+        percent_of(r, "fma_gflops_one_core", inference_flops),
     );
 
     s += &transport_section(r);
@@ -156,6 +229,7 @@ pub fn benchmarks_md(r: &Value) -> String {
     s += &e2e_section(r);
     s += &format!("\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}.\n", full_run(r));
     s += "\nWhere the learner's time goes and what was done about it: [learner-profile.md](learner-profile.md).\n";
+    s += &comparisons_section(comparisons);
     s
 }
 
@@ -198,12 +272,12 @@ fn transport_section(r: &Value) -> String {
         whole(&t["bytes_read_only_per_transition"]),
         t["read_only_fields"].as_str().unwrap_or("flags, physics steps")
     );
-    s += "| δt (ms) | transitions | written B | copied B | latency µs | written MB/s | copied MB/s |\n\
-          |---|---|---|---|---|---|---|\n";
+    s += "| δt (ms) | transitions | written B | copied B | latency µs | written MB/s | copied MB/s | written, % of triad (one core) |\n\
+          |---|---|---|---|---|---|---|---|\n";
     for row in t["rows"].as_array().into_iter().flatten() {
         let mbs = |k: &str| row[k].as_f64().map_or_else(|| "–".into(), |x| format!("{:.0}", x / 1e6));
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
             row["cycle_time_ms"],
             row["transitions"],
             whole(&row["bytes_written"]),
@@ -211,6 +285,7 @@ fn transport_section(r: &Value) -> String {
             spread(&row["latency_us"]),
             mbs("written_bytes_per_s"),
             mbs("copied_bytes_per_s"),
+            percent_of(r, "triad_gb_per_s_one_core", row["written_bytes_per_s"].as_f64().map(|x| x / 1e9)),
         );
     }
     s
@@ -220,10 +295,12 @@ fn transport_section(r: &Value) -> String {
 fn learner_section(r: &Value) -> String {
     let mut s = String::new();
     s += "\n## Learner (`learner_bench`: one PPO update, 10 epochs, random on-policy batch)\n\n";
-    s += "| δt (ms) | b / m | minibatches | update s | sample-epochs/s | values pass ms |\n|---|---|---|---|---|---|\n";
+    s += "| δt (ms) | b / m | minibatches | update s | sample-epochs/s | values pass ms | % of peak (all cores) |\n\
+          |---|---|---|---|---|---|---|\n";
     for row in r["learner"].as_array().into_iter().flatten() {
+        let gflops = row["sample_epochs_per_s"].as_f64().map(|x| x * crate::calibrate::flops_per_sample_epoch() / 1e9);
         s += &format!(
-            "| {} | {} / {} | {} | {} ({}–{}) | {} | {:.3} |\n",
+            "| {} | {} / {} | {} | {} ({}–{}) | {} | {:.3} | {} |\n",
             row["cycle_time_ms"],
             row["batch_size"],
             row["minibatch_size"],
@@ -233,6 +310,7 @@ fn learner_section(r: &Value) -> String {
             f(&row["update_s_max"]),
             f(&row["sample_epochs_per_s"]),
             row["values_s_median"].as_f64().unwrap_or(f64::NAN) * 1e3,
+            percent_of(r, "fma_gflops_all_cores", gflops),
         );
     }
     s
@@ -435,9 +513,10 @@ mod tests {
     #[test]
     fn bench_docs_agree_with_the_committed_results() {
         let r = committed_results();
+        let comparisons = committed_comparisons(&root()).expect("bench/compare/ should parse");
         assert_eq!(
             read("docs/benchmarks.md"),
-            benchmarks_md(&r),
+            benchmarks_md(&r, &comparisons),
             "docs/benchmarks.md is not what bench/results.json gives: rerun `make bench` (or \
              `target/release/dtppo-bench --render-only`), never edit its figures by hand"
         );

@@ -1,7 +1,9 @@
 //! Helpers for the cross-process tests: unique run folders, spawning the real binaries,
 //! killing them on drop, and reading a run folder's CSV files.
 
+pub mod bench_compare;
 pub mod bench_report;
+pub mod calibrate;
 pub mod structure;
 pub mod transport;
 
@@ -416,11 +418,6 @@ pub fn children(pid: u32) -> Vec<u32> {
         .split_whitespace()
         .filter_map(|p| p.parse().ok())
         .collect()
-}
-
-/// The value after flag `name` in `args`, for the small helper binaries.
-pub fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
 }
 
 /// The Python of the virtual environment `target/<name>` with `requirement` installed from

@@ -224,11 +224,11 @@ pub struct EmulatorCli {
 
 /// Parses flags, sets up logging and serves until killed.
 pub fn emulator_main() -> ExitCode {
-    let cli = EmulatorCli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
+    common::binary::main(EmulatorCli::parse, serve_emulator)
+}
+
+/// Starts the emulator of `cli`, prints its ports and serves until killed.
+fn serve_emulator(cli: EmulatorCli) -> Result<ExitCode, String> {
     let cfg = EmulatorConfig {
         host: cli.host,
         rtde_port: cli.rtde_port,
@@ -253,11 +253,8 @@ pub fn emulator_main() -> ExitCode {
             );
             let _ = std::io::Write::flush(&mut std::io::stdout());
             e.serve_forever();
-            ExitCode::SUCCESS
+            Ok(ExitCode::SUCCESS)
         }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(2)
-        }
+        Err(e) => Err(e.to_string()),
     }
 }

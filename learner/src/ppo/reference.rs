@@ -35,7 +35,7 @@ impl ActorCritic {
         };
         let x = tanh(layer(x, at.w1, at.b1, at.w2, i, h)); // [n, 64]
         let x = tanh(layer(x, at.w2, at.b2, at.w3, h, h)); // [n, 64]
-        layer(x, at.w3, at.b3, at.end, h, o) // [n, out]
+        layer(x, at.w3, at.b3, at.end(), h, o) // [n, out]
     }
 
     /// The PPO loss as a burn autodiff graph: the specification [`fused::loss_and_grad`] is

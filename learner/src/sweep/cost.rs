@@ -6,7 +6,7 @@
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct RunCost {
     /// Task (sets the cost of one physics step).
-    pub task: common::config::Task,
+    pub task: common::task::Task,
     /// Physics steps per action, k.
     pub action_repeat: usize,
     /// b_δt.
@@ -24,7 +24,7 @@ pub struct RunCost {
 /// one policy evaluation per agent step, a fixed cost per update (assemble, publish) and
 /// per minibatch step (Adam, host copies), and one per sample-epoch (forward and backward).
 pub fn estimate_s(physics_steps: u64, c: &RunCost) -> f64 {
-    use common::config::Task;
+    use common::task::Task;
     let physics_us = match c.task {
         Task::DoublePendulum => 2.6,
         Task::Reacher | Task::UrReacher2 => 1.9,
@@ -105,7 +105,7 @@ pub fn projection(est: &[f64], nodes: usize, cores: usize, cpus: usize, cap: Opt
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::config::Task;
+    use common::task::Task;
 
     fn reacher(action_repeat: usize, batch_size: usize, minibatch_size: usize) -> RunCost {
         RunCost { task: Task::Reacher, action_repeat, batch_size, minibatch_size, epochs: 10 }

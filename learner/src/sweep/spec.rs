@@ -4,8 +4,9 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use common::config::{Overrides, Resolved, RunConfig, Task};
+use common::config::{Overrides, Resolved, RunConfig};
 use common::hparams::Scheme;
+use common::task::Task;
 use serde::{Deserialize, Serialize};
 
 use super::cost::RunCost;

@@ -249,7 +249,7 @@ mod tests {
 
     #[test]
     fn obs_capacity_fits_every_task() {
-        for t in common::config::Task::ALL {
+        for t in common::task::Task::ALL {
             assert!(t.obs_dim() <= MAX_OBS);
         }
     }

@@ -23,13 +23,8 @@ pub enum TrainError {
     #[error(transparent)]
     Service(#[from] wire::ServiceError),
     /// An iceoryx2 port operation failed.
-    #[error("iceoryx2 {what} failed: {message}")]
-    Ipc {
-        /// What was being done.
-        what: &'static str,
-        /// What iceoryx2 said.
-        message: String,
-    },
+    #[error(transparent)]
+    Ipc(#[from] wire::IpcError),
     /// An actor process this learner launched exited.
     #[error("actor {actor} exited ({status}); see {log}")]
     ActorExited {
@@ -57,5 +52,5 @@ pub enum TrainError {
 
 /// Turns an iceoryx2 port error into [`TrainError::Ipc`], saying what was being done.
 pub(super) fn ipc(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> TrainError {
-    move |e| TrainError::Ipc { what, message: format!("{e:?}") }
+    move |e| wire::ipc_error(what)(e).into()
 }

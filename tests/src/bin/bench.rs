@@ -19,9 +19,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use common::atomic::write_bytes_atomic;
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape};
-use common::wire::{Ipc, Transition};
-use dtppo_tests::bench_report;
+use common::wire::{EventService, Ipc, Transition};
 use dtppo_tests::transport::{self, BenchHeader};
+use dtppo_tests::{bench_compare, bench_report, calibrate};
 use iceoryx2::prelude::*;
 use serde_json::{Value, json};
 
@@ -48,6 +48,26 @@ const READ_ONLY_PER_TRANSITION: usize = std::mem::size_of::<u32>();
 /// Child role: publish `reps` rollouts of `len` transitions on the bench service. The clock
 /// starts before the loan: loan, write every transition in place as the actor does (the
 /// whole struct), send, notify.
+/// The bench's event service `name` (created by whichever side comes first).
+fn event_service(node: &Node<Ipc>, name: &str) -> EventService {
+    node.service_builder(&ServiceName::new(name).expect("name")).event().max_listeners(8).open_or_create().expect(name)
+}
+
+/// The bench's weights service `tag`, shaped like the learner's (history 1).
+fn weights_service(
+    node: &Node<Ipc>,
+    tag: &str,
+) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [f32], BenchHeader> {
+    node.service_builder(&ServiceName::new(tag).expect("name"))
+        .publish_subscribe::<[f32]>()
+        .user_header::<BenchHeader>()
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .max_subscribers(8)
+        .open_or_create()
+        .expect("weights service")
+}
+
 fn transport_publisher(tag: &str, len: usize, reps: usize) {
     let node = NodeBuilder::new().create::<Ipc>().expect("node");
     let svc = transport::open_rollout_service(&node, tag).expect("bench service");
@@ -57,17 +77,9 @@ fn transport_publisher(tag: &str, len: usize, reps: usize) {
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
         .create()
         .expect("publisher");
-    let ack = node
-        .service_builder(&ServiceName::new(&format!("{tag}/ack")).expect("name"))
-        .event()
-        .open_or_create()
-        .expect("ack");
+    let ack = event_service(&node, &format!("{tag}/ack"));
     let ack_listener = ack.listener_builder().create().expect("ack listener");
-    let ready = node
-        .service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name"))
-        .event()
-        .open_or_create()
-        .expect("ready");
+    let ready = event_service(&node, &format!("{tag}/ready"));
     let ready_notifier = ready.notifier_builder().create().expect("ready notifier");
     // The parent created its subscriber and listeners before starting this child.
     std::thread::sleep(Duration::from_millis(50));
@@ -98,17 +110,9 @@ fn bench_transport(self_exe: &Path, reps: usize) -> Value {
         let node = NodeBuilder::new().create::<Ipc>().expect("node");
         let svc = transport::open_rollout_service(&node, &tag).expect("bench service");
         let sub = svc.subscriber_builder().create().expect("subscriber");
-        let ack = node
-            .service_builder(&ServiceName::new(&format!("{tag}/ack")).expect("name"))
-            .event()
-            .open_or_create()
-            .expect("ack");
+        let ack = event_service(&node, &format!("{tag}/ack"));
         let ack_notifier = ack.notifier_builder().create().expect("ack notifier");
-        let ready = node
-            .service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name"))
-            .event()
-            .open_or_create()
-            .expect("ready");
+        let ready = event_service(&node, &format!("{tag}/ready"));
         let ready_listener = ready.listener_builder().create().expect("ready listener");
         let mut child = Command::new(self_exe)
             .args(["--role", "transport-pub", "--tag", &tag, "--len", &len.to_string(), "--reps", &reps.to_string()])
@@ -159,22 +163,9 @@ fn bench_transport(self_exe: &Path, reps: usize) -> Value {
 /// Child role: a weights subscriber that reports when it has switched.
 fn weights_subscriber(tag: &str, id: usize, reps: usize, len: usize) {
     let node = NodeBuilder::new().create::<Ipc>().expect("node");
-    let svc = node
-        .service_builder(&ServiceName::new(tag).expect("name"))
-        .publish_subscribe::<[f32]>()
-        .user_header::<BenchHeader>()
-        .history_size(1)
-        .subscriber_max_buffer_size(2)
-        .max_subscribers(8)
-        .open_or_create()
-        .expect("weights service");
+    let svc = weights_service(&node, tag);
     let sub = svc.subscriber_builder().create().expect("sub");
-    let ready = node
-        .service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name"))
-        .event()
-        .max_listeners(8)
-        .open_or_create()
-        .expect("ready");
+    let ready = event_service(&node, &format!("{tag}/ready"));
     let listener = ready.listener_builder().create().expect("listener");
     let ack = node
         .service_builder(&ServiceName::new(&format!("{tag}/ack{id}")).expect("name"))
@@ -204,22 +195,9 @@ fn bench_broadcast(self_exe: &Path, reps: usize) -> Value {
     for n in [1usize, 2, 4] {
         let tag = format!("dtppo-bench/weights/{}/{n}", std::process::id());
         let node = NodeBuilder::new().create::<Ipc>().expect("node");
-        let svc = node
-            .service_builder(&ServiceName::new(&tag).expect("name"))
-            .publish_subscribe::<[f32]>()
-            .user_header::<BenchHeader>()
-            .history_size(1)
-            .subscriber_max_buffer_size(2)
-            .max_subscribers(8)
-            .open_or_create()
-            .expect("weights service");
+        let svc = weights_service(&node, &tag);
         let publisher = svc.publisher_builder().initial_max_slice_len(len).create().expect("pub");
-        let ready = node
-            .service_builder(&ServiceName::new(&format!("{tag}/ready")).expect("name"))
-            .event()
-            .max_listeners(8)
-            .open_or_create()
-            .expect("ready");
+        let ready = event_service(&node, &format!("{tag}/ready"));
         let notifier = ready.notifier_builder().create().expect("notifier");
         let acks: Vec<_> = (0..n)
             .map(|i| {
@@ -467,15 +445,6 @@ fn git_dirty(root: &Path) -> Option<bool> {
     }))
 }
 
-fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
-        })
-        .unwrap_or_else(|| "unknown".into())
-}
-
 /// The 1-minute load average (how busy the machine was).
 fn load_average() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
@@ -484,7 +453,8 @@ fn load_average() -> Option<f64> {
 /// Writes docs/benchmarks.md and the generated blocks of [`bench_report::spliced_blocks`]
 /// from `results`.
 fn render(root: &Path, results: &Value) -> Result<(), String> {
-    let md = bench_report::benchmarks_md(results);
+    let comparisons = bench_report::committed_comparisons(root)?;
+    let md = bench_report::benchmarks_md(results, &comparisons);
     let path = root.join("docs/benchmarks.md");
     write_bytes_atomic(&path, md.as_bytes()).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     for (rel, block) in bench_report::spliced_blocks(results) {
@@ -497,7 +467,10 @@ fn render(root: &Path, results: &Value) -> Result<(), String> {
 }
 
 /// The stages `--stage` may name.
-const STAGES: [&str; 6] = ["env", "inference", "transport", "learner", "broadcast", "e2e"];
+const STAGES: [&str; 8] = ["calibration", "env", "inference", "transport", "learner", "kernel", "broadcast", "e2e"];
+
+/// The stages an old-against-new comparison runs (calibration measures the machine, not a build).
+const COMPARED: [&str; 7] = ["env", "inference", "transport", "learner", "kernel", "broadcast", "e2e"];
 
 /// `dtppo-bench`'s flags; `--role` and the flags after it are the child roles this binary
 /// re-executes itself in (hidden).
@@ -519,6 +492,14 @@ struct Flags {
     /// Measure only this stage (repeatable); the results are printed, never written.
     #[arg(long = "stage", value_name = "NAME", value_parser = clap::builder::PossibleValuesParser::new(STAGES))]
     only: Vec<String>,
+    /// Old against new: run this build's stages alternately with those of BASELINE (a
+    /// commit, built once under target/baseline/, or a folder holding a build's dtppo-bench)
+    /// and write bench/compare/<old>-<new>.json with the speed ratio of every stage.
+    #[arg(long, value_name = "COMMIT_OR_DIR")]
+    baseline: Option<String>,
+    /// Old-against-new pairs per stage (the ratio is the median over them).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u16).range(1..=50))]
+    pairs: u16,
     /// Child role: transport-pub or weights-sub.
     #[arg(long, hide = true)]
     role: Option<String>,
@@ -586,6 +567,7 @@ impl Pass {
         let mut out = serde_json::Map::new();
         for name in only {
             let v = match name.as_str() {
+                "calibration" => calibrate::calibrate(self.quick),
                 "env" => stage_binary(&self.bin_dir.join("env_bench"), self.stage_args()),
                 "inference" => bench_inference(if self.quick { 3 } else { 7 }),
                 "transport" => bench_transport(&self.self_exe, self.reps),
@@ -603,9 +585,58 @@ impl Pass {
         ExitCode::SUCCESS
     }
 
+    /// Old against new: the stages `only` (every compared stage when empty) of `baseline`'s
+    /// build and this one, alternately, `pairs` pairs each; writes bench/compare/.
+    fn compare(&self, baseline: &str, pairs: usize, only: &[String]) -> ExitCode {
+        let (old_dir, old_name) = match bench_compare::resolve_baseline(&self.root, baseline) {
+            Ok(b) => b,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        };
+        let mut new_name: String = self.git_hash.chars().take(12).collect();
+        if self.dirty == Some(true) {
+            new_name += "-dirty";
+        }
+        let stages: Vec<&str> =
+            if only.is_empty() { COMPARED.to_vec() } else { only.iter().map(String::as_str).collect() };
+        let c = bench_compare::Comparison {
+            root: &self.root,
+            old_dir: &old_dir,
+            new_dir: &self.bin_dir,
+            old_name,
+            new_name,
+            stages: &stages,
+            pairs,
+            quick: self.quick,
+        };
+        let result = c.run().and_then(|v| {
+            let name = format!("{}-{}.json", c.old_name, c.new_name);
+            let out = self.root.join("bench/compare").join(name);
+            std::fs::create_dir_all(out.parent().expect("folder")).map_err(|e| e.to_string())?;
+            let text = serde_json::to_string_pretty(&v).expect("json");
+            write_bytes_atomic(&out, text.as_bytes()).map_err(|e| format!("cannot write {}: {e}", out.display()))?;
+            eprintln!("wrote {}", out.display());
+            Ok(v)
+        });
+        match result {
+            Ok(v) => {
+                println!("{}", bench_compare::compare_md(&v));
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        }
+    }
+
     /// Every stage, then the full run when `full`: the results JSON.
     fn measure(&self, full: bool) -> Value {
         let (bin_dir, root, quick) = (&self.bin_dir, &self.root, self.quick);
+        eprintln!("bench: calibration (FMA peak, memory bandwidth)");
+        let calibration = calibrate::calibrate(quick);
         eprintln!("bench: environments");
         let env = stage_binary(&bin_dir.join("env_bench"), self.stage_args());
         eprintln!("bench: inference");
@@ -629,11 +660,12 @@ impl Pass {
         json!({
             "git_hash": self.git_hash,
             "git_dirty": self.dirty,
-            "cpu_model": cpu_model(),
+            "cpu_model": calibrate::cpu_model(),
             "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
             "load_average_start": self.load_start,
             "load_average_end": load_average(),
             "quick": quick,
+            "calibration": calibration,
             "env": env,
             "inference": inference,
             "transport": transport,
@@ -667,6 +699,9 @@ fn main() -> ExitCode {
     let dirty = git_dirty(&root);
     let load_start = load_average();
     let pass = Pass { root, self_exe, bin_dir, quick, reps, git_hash, dirty, load_start };
+    if let Some(baseline) = &flags.baseline {
+        return pass.compare(baseline, flags.pairs.into(), &flags.only);
+    }
     if !flags.only.is_empty() {
         return pass.partial(&flags.only);
     }
@@ -678,7 +713,7 @@ fn main() -> ExitCode {
     }
     match render(&pass.root, &results) {
         Ok(()) => {
-            println!("{}", bench_report::benchmarks_md(&results));
+            println!("{}", std::fs::read_to_string(pass.root.join("docs/benchmarks.md")).unwrap_or_default());
             ExitCode::SUCCESS
         }
         Err(e) => {

@@ -4,7 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::config::{Resolved, Task};
+use common::config::Resolved;
+use common::task::Task;
+use common::wire;
 use serde::{Deserialize, Serialize};
 
 use crate::robot::client::{ClientError, Endpoint};
@@ -253,14 +255,9 @@ pub enum RobotError {
         /// Actors in the run.
         actors: usize,
     },
-    /// An iceoryx2 service or port failed.
-    #[error("iceoryx2 {what}: {message}")]
-    Ipc {
-        /// What was being done.
-        what: &'static str,
-        /// What iceoryx2 said.
-        message: String,
-    },
+    /// An iceoryx2 port operation failed.
+    #[error(transparent)]
+    Ipc(#[from] wire::IpcError),
     /// The learner's weights are not for this run.
     #[error("learner's weights do not match this actor: {0}")]
     Mismatch(String),
@@ -320,7 +317,7 @@ pub enum RobotError {
 
 /// Maps an iceoryx2 error of `what` to [`RobotError::Ipc`].
 pub(super) fn ipc(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> RobotError {
-    move |e| RobotError::Ipc { what, message: format!("{e:?}") }
+    move |e| wire::ipc_error(what)(e).into()
 }
 
 /// How the robot actor ended without error.

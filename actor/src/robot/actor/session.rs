@@ -80,7 +80,8 @@ impl Ports {
     fn open(run_id: &str, actor_id: usize, r: &Resolved, share: usize) -> Result<Ports, RobotError> {
         let names = ServiceNames::new(run_id);
         let cap = Capacity { actors: r.config.actors };
-        let service = |e: wire::ServiceError| RobotError::Ipc { what: "open service", message: e.to_string() };
+        let service =
+            |e: wire::ServiceError| RobotError::from(wire::IpcError { what: "open service", message: e.to_string() });
         let node = wire::node(run_id, &format!("dtppo-robot-actor-{actor_id}")).map_err(service)?;
         let publisher = wire::rollout_service(&node, &names, cap)
             .map_err(service)?

@@ -101,7 +101,7 @@ fn quote(s: &str) -> String {
 /// The job name of a sweep folder's arrays (what `squeue --name` looks for).
 pub fn job_name(jf: &JobFile) -> String {
     let leaf = jf.sweep_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    format!("dtppo-{leaf}-{:08x}", common::config::fnv1a(jf.sweep_dir.as_os_str().as_encoded_bytes()) as u32)
+    format!("dtppo-{leaf}-{:08x}", common::hash::fnv1a(jf.sweep_dir.as_os_str().as_encoded_bytes()) as u32)
 }
 
 /// The batch script for array `array` (relative task ids; `base` is added to reach the job
@@ -392,7 +392,7 @@ pub fn submit(jf: &JobFile, o: &SlurmOptions, indices: &[usize]) -> Result<Vec<S
             return Err(SweepError::Slurm(format!("sbatch answered {answer:?}, not a job id")));
         }
         let copy = sdir.join(format!("{job_id}.sbatch"));
-        std::fs::write(&copy, &text).map_err(io("write", &copy))?;
+        common::atomic::write_bytes_atomic(&copy, text.as_bytes()).map_err(io("write", &copy))?;
         let csv = jobs_csv(d);
         let lines = jobs_csv_with(std::fs::read_to_string(&csv).ok(), &job_id, base, chunk)
             .map_err(|e| io("write", &csv)(e.into()))?;
