@@ -130,7 +130,7 @@ impl<E: Env> Repeated<E> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::PhysicsStep;
+    use crate::env::{PhysicsStep, Spec};
     use rand::SeedableRng;
 
     /// A counter env: reward 1 per physics step, observation = steps taken, optional
@@ -141,14 +141,8 @@ mod tests {
     }
 
     impl Env for Counter {
-        fn obs_dim(&self) -> usize {
-            1
-        }
-        fn act_dim(&self) -> usize {
-            1
-        }
-        fn physics_dt(&self) -> f32 {
-            0.002
+        fn spec(&self) -> Spec {
+            Spec { obs_dim: 1, act_dim: 1, physics_dt_s: 0.002 }
         }
         fn reset(&mut self, _rng: &mut ChaCha8Rng) {
             self.steps = 0;
@@ -200,14 +194,8 @@ mod tests {
     }
 
     impl Env for Faulty {
-        fn obs_dim(&self) -> usize {
-            2
-        }
-        fn act_dim(&self) -> usize {
-            1
-        }
-        fn physics_dt(&self) -> f32 {
-            0.002
+        fn spec(&self) -> Spec {
+            Spec { obs_dim: 2, act_dim: 1, physics_dt_s: 0.002 }
         }
         fn reset(&mut self, _rng: &mut ChaCha8Rng) {
             self.steps = 0;

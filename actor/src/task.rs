@@ -3,7 +3,7 @@
 use common::config::Dynamics;
 use common::task::Task;
 
-use crate::env::{Env, PhysicsStep, double_pendulum::DoublePendulum, reacher::Reacher};
+use crate::env::{Env, PhysicsStep, Spec, double_pendulum::DoublePendulum, reacher::Reacher};
 
 /// Why an environment could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -24,14 +24,8 @@ pub fn make(task: Task, physics_dt_s: f32, dynamics: Dynamics) -> Result<Box<dyn
 }
 
 impl<E: Env + ?Sized> Env for Box<E> {
-    fn obs_dim(&self) -> usize {
-        (**self).obs_dim()
-    }
-    fn act_dim(&self) -> usize {
-        (**self).act_dim()
-    }
-    fn physics_dt(&self) -> f32 {
-        (**self).physics_dt()
+    fn spec(&self) -> Spec {
+        (**self).spec()
     }
     fn reset(&mut self, rng: &mut rand_chacha::ChaCha8Rng) {
         (**self).reset(rng)

@@ -3,9 +3,14 @@
 //! glam types stay inside this module.
 
 mod bullet;
+mod chain;
 pub mod double_pendulum;
 pub mod reacher;
 mod world;
+
+/// Reference control step both tasks' per-step rewards and costs are calibrated for, s (the
+/// paper's δt0 = 16 ms): a reward per reference step is scaled by physics step / REFERENCE_DT.
+pub(crate) const REFERENCE_DT: f32 = 0.016;
 
 /// Outcome of one physics step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -16,15 +21,35 @@ pub struct PhysicsStep {
     pub terminated: bool,
 }
 
+/// What an environment fixes for its whole life: the lengths of its vectors and its physics step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spec {
+    /// Length of the observation vector.
+    pub obs_dim: usize,
+    /// Length of the action vector.
+    pub act_dim: usize,
+    /// Physics step, s.
+    pub physics_dt_s: f32,
+}
+
 /// A task stepped at its own fixed physics step. Action repeat and time limits live outside (in the
 /// actor's rollout code), not here.
 pub trait Env: Send {
+    /// The lengths of the observation and action vectors and the physics step, in one value
+    /// (each task states them once; the three methods below read them).
+    fn spec(&self) -> Spec;
     /// Length of the observation vector.
-    fn obs_dim(&self) -> usize;
+    fn obs_dim(&self) -> usize {
+        self.spec().obs_dim
+    }
     /// Length of the action vector.
-    fn act_dim(&self) -> usize;
+    fn act_dim(&self) -> usize {
+        self.spec().act_dim
+    }
     /// Physics step in seconds.
-    fn physics_dt(&self) -> f32;
+    fn physics_dt(&self) -> f32 {
+        self.spec().physics_dt_s
+    }
     /// Starts a new episode (random target/joint angles from rng); afterwards observe() gives the
     /// first observation.
     fn reset(&mut self, rng: &mut rand_chacha::ChaCha8Rng);
