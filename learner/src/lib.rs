@@ -11,4 +11,5 @@ pub mod ppo;
 pub mod report;
 pub mod resume;
 pub mod sweep;
+pub mod tensorboard;
 pub mod train;

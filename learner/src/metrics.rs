@@ -1,7 +1,9 @@
 //! The run folder: resolved config, metadata, `metrics.csv` (CleanRL's names, and one
 //! `rejected/<reason>` counter per refusal reason) and `batches.csv`, what each update
 //! trained on: per share its version, indices, actor process and the digest of its rows
-//! (compared by the tests with the actors' own `sent/` records).
+//! (compared by the tests with the actors' own `sent/` records). Every `metrics.csv` row is
+//! also a TensorBoard event in `tb/` (the same columns as tags, the physics step as the
+//! step; `tensorboard.rs` holds the format).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -12,6 +14,7 @@ use common::config::Resolved;
 
 use crate::checkpoint::write_bytes_atomic;
 use crate::intake::{RejectReason, Rejections};
+use crate::tensorboard::{self, Event, EventWriter};
 use crate::train::error::TrainError;
 
 /// One row of `metrics.csv`, written after every update.
@@ -73,14 +76,51 @@ pub struct MetricsRow {
 /// [`RejectReason`] (see [`metrics_header`]).
 const METRICS_COLUMNS: &str = "update,global_step,physics_steps,wall_s,charts/episodic_return,charts/episodic_length,charts/episodes,losses/policy_loss,losses/value_loss,losses/approx_kl,losses/clipfrac,losses/explained_variance,charts/SPS,policy_version,time/collect_s,time/update_s,update_skipped,rejected_samples,actor_restarts,nonfinite_resets,time/assemble_s,time/epochs_s,time/publish_s,charts/discarded_transitions";
 
+/// The columns of `metrics.csv`, in order.
+pub fn metrics_columns() -> Vec<String> {
+    let reasons = RejectReason::ALL.iter().map(|r| format!("rejected/{}", r.name()));
+    METRICS_COLUMNS.split(',').map(str::to_owned).chain(reasons).collect()
+}
+
 /// The header line of `metrics.csv`.
 pub fn metrics_header() -> String {
-    let mut h = METRICS_COLUMNS.to_owned();
-    for r in RejectReason::ALL {
-        h.push_str(",rejected/");
-        h.push_str(r.name());
+    metrics_columns().join(",")
+}
+
+/// The TensorBoard folder of a run folder: one event file of every `metrics.csv` row.
+pub fn tb_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("tb")
+}
+
+/// A `metrics.csv` row as TensorBoard scalars: each column whose field reads as a number
+/// (`NaN` included), as the f32 nearest to that field's f64, under the column's name. So
+/// an event holds exactly the value the CSV shows, rounded once more to f32.
+pub fn row_scalars<'a>(columns: &[String], fields: impl IntoIterator<Item = &'a str>) -> Vec<(String, f32)> {
+    columns
+        .iter()
+        .zip(fields)
+        .filter_map(|(c, f)| f.trim().parse::<f64>().ok().map(|x| (c.clone(), x as f32)))
+        .collect()
+}
+
+/// The events of the rows of a run's `metrics.csv` as it is on disk, at the step of their
+/// `physics_steps` column; each keeps the wall time an earlier event file gave its step
+/// (`wall`), or else gets `now`.
+fn csv_events(path: &Path, wall: &std::collections::HashMap<i64, f64>) -> Result<Vec<Event>, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(io("read", path))?;
+    let mut rows = csv::ReaderBuilder::new().flexible(true).from_reader(text.as_bytes());
+    let bad = |e: csv::Error| io("read", path)(std::io::Error::other(e));
+    let columns: Vec<String> = rows.headers().map_err(bad)?.iter().map(str::to_owned).collect();
+    let Some(at) = columns.iter().position(|c| c == "physics_steps") else { return Ok(Vec::new()) };
+    let now = tensorboard::now();
+    let mut events = Vec::new();
+    for row in rows.records() {
+        let row = row.map_err(bad)?;
+        let Some(step) = row.get(at).and_then(|f| f.parse::<i64>().ok()) else { continue };
+        let wall_time = wall.get(&step).copied().unwrap_or(now);
+        events.push(Event::scalars(wall_time, step, row_scalars(&columns, row.iter())));
     }
-    h
+    Ok(events)
 }
 
 /// Header line of `batches.csv`.
@@ -135,6 +175,9 @@ pub struct RunFiles {
     metrics: Mutex<BufWriter<File>>,
     audit: Mutex<BufWriter<File>>,
     rejections: Mutex<BufWriter<File>>,
+    /// `tb/`'s event file, one event after each `metrics.csv` row.
+    board: Mutex<EventWriter>,
+    columns: Vec<String>,
 }
 
 fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> TrainError {
@@ -162,6 +205,13 @@ pub fn git_hash() -> String {
     if dirty { format!("{hash}-dirty") } else { hash }
 }
 
+/// This machine's short host name (in event file names and sweep claims).
+pub fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().split('.').next().unwrap_or_default().to_owned())
+        .unwrap_or_else(|_| "localhost".into())
+}
+
 impl RunFiles {
     /// Creates `runs_dir/run_id/` with `config.toml` and `meta.json`, and opens the CSVs.
     pub fn create(runs_dir: &Path, run_id: &str, r: &Resolved) -> Result<RunFiles, TrainError> {
@@ -169,8 +219,9 @@ impl RunFiles {
         std::fs::create_dir_all(&dir).map_err(io("create run folder", &dir))?;
         // A fresh run in a folder of an earlier one (the same run id again) replaces it: its
         // CSVs are rewritten below, and what would mix the two runs goes first — the
-        // actors' sent logs, the weights log (a resume replays it) and the checkpoints.
-        for stale in [common::audit::sent_dir(&dir), crate::resume::dir(&dir)] {
+        // actors' sent logs, the weights log (a resume replays it), the checkpoints and the
+        // TensorBoard events.
+        for stale in [common::audit::sent_dir(&dir), crate::resume::dir(&dir), tb_dir(&dir)] {
             match std::fs::remove_dir_all(&stale) {
                 Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io("remove", &stale)(e)),
                 _ => {}
@@ -210,16 +261,23 @@ impl RunFiles {
             writeln!(w, "{header}").and_then(|()| w.flush()).map_err(io("write", &p))?;
             Ok(Mutex::new(w))
         };
+        let tb = tb_dir(&dir);
+        let board = EventWriter::replace_folder(&tb, &hostname(), &[]).map_err(io("write", &tb))?;
         Ok(RunFiles {
             metrics: open("metrics.csv", &metrics_header())?,
             audit: open("batches.csv", AUDIT_HEADER)?,
             rejections: open("rejections.csv", REJECTIONS_HEADER)?,
+            board: Mutex::new(board),
+            columns: metrics_columns(),
             dir,
         })
     }
 
     /// Reopens the run folder of a resumed run: `metrics.csv` and `batches.csv` keep their
     /// rows up to `update` and are appended to; `meta.json` gets the resume recorded.
+    /// `tb/` is rebuilt from the kept `metrics.csv` rows into one new event file (their
+    /// earlier wall times kept), which replaces the old files and is appended to: the rows
+    /// the interrupted run wrote past its checkpoint, written again, are in TensorBoard once.
     pub fn reopen(runs_dir: &Path, run_id: &str, update: u64) -> Result<RunFiles, TrainError> {
         let dir = runs_dir.join(run_id);
         let append = |name: &str| -> Result<Mutex<BufWriter<File>>, TrainError> {
@@ -228,13 +286,18 @@ impl RunFiles {
             let f = std::fs::OpenOptions::new().append(true).open(&p).map_err(io("open", &p))?;
             Ok(Mutex::new(BufWriter::new(f)))
         };
+        let metrics = append("metrics.csv")?;
+        let tb = tb_dir(&dir);
+        let wall = tensorboard::wall_times(&tb).map_err(io("read", &tb))?;
+        let kept = csv_events(&dir.join("metrics.csv"), &wall)?;
+        let board = EventWriter::replace_folder(&tb, &hostname(), &kept).map_err(io("write", &tb))?;
         let resumes = dir.join("resumes.jsonl");
         let line = serde_json::json!({"from_update": update, "git_hash": BUILD_GIT_HASH, "worktree_git_hash": git_hash(), "kernel": common::kernel::KernelInfo::current(), "command": std::env::args().collect::<Vec<_>>()});
         let mut f =
             std::fs::OpenOptions::new().create(true).append(true).open(&resumes).map_err(io("open", &resumes))?;
         writeln!(f, "{line}").map_err(io("write", &resumes))?;
         Ok(RunFiles {
-            metrics: append("metrics.csv")?,
+            metrics,
             audit: append("batches.csv")?,
             rejections: {
                 // Run folders from before per-sample refusal records have none yet, and a
@@ -245,6 +308,8 @@ impl RunFiles {
                 }
                 append("rejections.csv")?
             },
+            board: Mutex::new(board),
+            columns: metrics_columns(),
             dir,
         })
     }
@@ -254,42 +319,47 @@ impl RunFiles {
         &self.dir
     }
 
-    /// Appends a metrics row (flushed, so a crash loses at most the row being written).
+    /// Appends a metrics row (flushed, so a crash loses at most the row being written), then
+    /// its TensorBoard event (one whole record, written at once).
     pub fn metrics(&self, m: &MetricsRow) -> Result<(), TrainError> {
         let p = self.dir.join("metrics.csv");
-        let mut w = self.metrics.lock().unwrap_or_else(|e| e.into_inner());
-        let per_reason: String = RejectReason::ALL.iter().map(|&r| format!(",{}", m.rejections.get(r))).collect();
-        writeln!(
-            w,
-            "{},{},{},{:.3},{},{},{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{},{},{},{},{:.5},{:.5},{:.6},{}{}",
-            m.update,
-            m.global_step,
-            m.physics_steps,
-            m.wall_s,
-            m.episodic_return,
-            m.episodic_length,
-            m.episodes,
-            m.policy_loss,
-            m.value_loss,
-            m.approx_kl,
-            m.clipfrac,
-            m.explained_variance,
-            m.sps,
-            m.policy_version,
-            m.collect_s,
-            m.update_s,
-            u8::from(m.skipped),
-            m.rejections.total(),
-            m.actor_restarts,
-            m.nonfinite_resets,
-            m.assemble_s,
-            m.epochs_s,
-            m.publish_s,
-            m.discarded_transitions,
-            per_reason
-        )
-        .and_then(|()| w.flush())
-        .map_err(io("write", &p))
+        let mut fields = vec![
+            m.update.to_string(),
+            m.global_step.to_string(),
+            m.physics_steps.to_string(),
+            format!("{:.3}", m.wall_s),
+            m.episodic_return.to_string(),
+            m.episodic_length.to_string(),
+            m.episodes.to_string(),
+            m.policy_loss.to_string(),
+            m.value_loss.to_string(),
+            m.approx_kl.to_string(),
+            m.clipfrac.to_string(),
+            m.explained_variance.to_string(),
+            format!("{:.1}", m.sps),
+            m.policy_version.to_string(),
+            format!("{:.4}", m.collect_s),
+            format!("{:.4}", m.update_s),
+            u8::from(m.skipped).to_string(),
+            m.rejections.total().to_string(),
+            m.actor_restarts.to_string(),
+            m.nonfinite_resets.to_string(),
+            format!("{:.5}", m.assemble_s),
+            format!("{:.5}", m.epochs_s),
+            format!("{:.6}", m.publish_s),
+            m.discarded_transitions.to_string(),
+        ];
+        fields.extend(RejectReason::ALL.iter().map(|&r| m.rejections.get(r).to_string()));
+        debug_assert_eq!(fields.len(), self.columns.len(), "one field per metrics.csv column");
+        {
+            let mut w = self.metrics.lock().unwrap_or_else(|e| e.into_inner());
+            writeln!(w, "{}", fields.join(",")).and_then(|()| w.flush()).map_err(io("write", &p))?;
+        }
+        let scalars = row_scalars(&self.columns, fields.iter().map(String::as_str));
+        let event = Event::scalars(tensorboard::now(), m.physics_steps as i64, scalars);
+        let mut board = self.board.lock().unwrap_or_else(|e| e.into_inner());
+        let path = board.path().to_owned();
+        board.append(&event).map_err(io("write", &path))
     }
 
     /// Appends a refused sample.
@@ -328,6 +398,20 @@ impl RunFiles {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A field becomes the f32 of its f64 (not of its digits read straight as f32), NaN
+    /// included; a field that is no number is left out.
+    #[test]
+    fn row_scalars_are_the_f32_of_each_numeric_field() {
+        let columns: Vec<String> = ["a", "b", "c", "d"].map(str::to_owned).to_vec();
+        let s = row_scalars(&columns, ["0.1", "NaN", "x", "16000"]);
+        assert_eq!(s.len(), 3);
+        assert_eq!(s[0], ("a".to_owned(), 0.1f64 as f32));
+        assert!(s[1].0 == "b" && s[1].1.is_nan());
+        assert_eq!(s[2], ("d".to_owned(), 16000.0));
+        assert_eq!(metrics_columns().join(","), metrics_header());
+        assert_eq!(metrics_columns()[2], "physics_steps");
+    }
 
     /// The three CSV headers are on disk as soon as the run folder is made, before any row
     /// and without a flush or drop (a SIGKILLed learner leaves them), and a resume of a

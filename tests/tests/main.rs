@@ -6,6 +6,7 @@ mod slurm;
 mod stats;
 mod sweep;
 mod tasks;
+mod tensorboard;
 
 use std::process::Command;
 

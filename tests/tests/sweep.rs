@@ -86,6 +86,9 @@ fn sweep_tiny_grid_aggregates_plots_and_resumes() {
         );
     }
     assert!(dir.join("sweep.json").is_file(), "sweep.json records the plan");
+    // `tensorboard --logdir` on the sweep folder shows each run with its metrics.csv.
+    let line = crate::tensorboard::check(&dir);
+    assert!(line.starts_with("ok 4 runs "), "{line}");
 
     // Aggregation against values computed here: mean and standard error over the 2 seeds.
     let summary = Csv::read(&dir.join("summary.csv"));

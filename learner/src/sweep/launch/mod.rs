@@ -20,6 +20,7 @@ use super::cost::estimate_s;
 use super::error::{SweepError, io};
 use super::spec::{Plan, RunPlan};
 use super::state::{Build, Marker, SweepDir, is_done, write_atomic};
+use crate::metrics::hostname;
 
 /// Set by SIGINT/SIGTERM: launchers stop starting runs, running learners get SIGTERM.
 pub static STOP: AtomicBool = AtomicBool::new(false);
@@ -271,13 +272,6 @@ pub fn run_job(jf: &JobFile, i: usize, launcher: &str, stop: &AtomicBool) -> Res
         .write(&dir)
         .map_err(|e| format!("writing the done marker: {e}"))?;
     Ok(JobOutcome::Finished(overall))
-}
-
-/// This machine's short host name.
-pub fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|s| s.trim().split('.').next().unwrap_or_default().to_owned())
-        .unwrap_or_else(|_| "localhost".into())
 }
 
 /// The Slurm array task entry (`learner sweep task`): checks that this executable is the
