@@ -152,6 +152,12 @@ impl Figure {
     pub fn min_seeds(&self) -> usize {
         self.cells.iter().map(|c| c.seeds).min().unwrap_or(0)
     }
+
+    /// Fewest seeds of the cells at `dt` and batch times `ts`: the n a verdict decided on
+    /// those cells alone reports (seeds added to the deciding cells count, the others' not).
+    pub fn seeds_at(&self, dt: f64, ts: &[f64]) -> usize {
+        ts.iter().filter_map(|&t| self.cell(None, dt, Some(t))).map(|c| c.seeds).min().unwrap_or(0)
+    }
 }
 
 /// What the numbers say about a claim.
@@ -406,7 +412,9 @@ pub fn claim3(fig6: Option<&Figure>, fig3: Option<&Figure>) -> Result<Verdict, R
         }
     }
     let word = primary.map_or(Word::NotRun, one_sided);
-    Ok(Verdict { word, measure: MEASURE, numbers, seeds: a.min_seeds().min(b.min_seeds()) })
+    // The deciding contrast is the smallest δt's: its cells' seeds are the verdict's n.
+    let seeds = dts.first().map_or(0, |&dt| a.seeds_at(dt, &ts).min(b.seeds_at(dt, &ts)));
+    Ok(Verdict { word, measure: MEASURE, numbers, seeds })
 }
 
 /// Claim 4 (Fig. 7 against Fig. 3): keeping γ16, λ16 at every δt hurts the largest δt.
@@ -427,7 +435,9 @@ pub fn claim4(fig7: Option<&Figure>, fig3: Option<&Figure>) -> Result<Verdict, R
         }
     }
     let word = primary.map_or(Word::NotRun, one_sided);
-    Ok(Verdict { word, measure: MEASURE, numbers, seeds: a.min_seeds().min(b.min_seeds()) })
+    // The deciding contrast is the largest δt's: its cells' seeds are the verdict's n.
+    let seeds = dts.last().map_or(0, |&dt| a.seeds_at(dt, &ts).min(b.seeds_at(dt, &ts)));
+    Ok(Verdict { word, measure: MEASURE, numbers, seeds })
 }
 
 /// Claim 5 (Fig. 4, double pendulum): δt-aware improves on the default and is more robust
@@ -674,6 +684,29 @@ mod tests {
         assert_eq!(n, vec![-4.0, 6.0, 3.0, 3.0, 0.0]);
         assert!((v.numbers[0].value.df() - 8.0).abs() < 1e-9);
         assert_eq!(v.word, Word::Opposite, "a smaller δt decided lower is the claim's opposite");
+    }
+
+    #[test]
+    fn claim3_reports_the_seeds_of_its_deciding_cells_not_the_fewest_of_the_figure() {
+        // Seeds added to δt 2 at the two smallest T only (30 each); δt 4 and T 64 keep 5.
+        let with = |mut c: CellRow, n: usize| {
+            c.seeds = n;
+            c
+        };
+        let fig = |scheme: &str, shift: f64| Figure {
+            cells: vec![
+                with(cell(2.0, scheme, 8.0, (shift, 0.5), (0.0, 1.0)), 30),
+                with(cell(2.0, scheme, 16.0, (shift, 0.5), (0.0, 1.0)), 30),
+                cell(2.0, scheme, 64.0, (0.0, 0.5), (0.0, 1.0)),
+                cell(4.0, scheme, 8.0, (0.0, 0.5), (0.0, 1.0)),
+                cell(4.0, scheme, 16.0, (0.0, 0.5), (0.0, 1.0)),
+            ],
+            curves: None,
+            ran: Ran::Unrecorded,
+            runs: Vec::new(),
+        };
+        let v = claim3(Some(&fig("x", -1.0)), Some(&fig("dt-aware", 0.0))).expect("computes");
+        assert_eq!(v.seeds, 30, "the verdict's n is that of the δt 2 cells at T 8 and 16");
     }
 
     #[test]
