@@ -158,9 +158,13 @@ impl Chain {
         self.multibody().link(self.link_ids[i]).expect("every link should exist").joint().coords()[self.coords[i]]
     }
 
-    /// Joint velocity of link `i` (m/s or rad/s).
-    pub(crate) fn velocity(&self, i: usize) -> f32 {
-        self.multibody().generalized_velocity()[self.dofs[i]]
+    /// Every link's joint coordinate and velocity, root outwards, from one multibody lookup.
+    pub(crate) fn state<const N: usize>(&self) -> ([f32; N], [f32; N]) {
+        let mb = self.multibody();
+        let v = mb.generalized_velocity();
+        let coord =
+            |i: usize| mb.link(self.link_ids[i]).expect("every link should exist").joint().coords()[self.coords[i]];
+        (std::array::from_fn(coord), std::array::from_fn(|i| v[self.dofs[i]]))
     }
 
     /// Overwrites the generalised velocities (one per link).

@@ -203,12 +203,12 @@ impl DoublePendulum {
 
     /// Coordinates [x, θ, γ] (m, rad, rad; γ relative to pole 1).
     pub fn coords(&self) -> [f32; 3] {
-        [self.scene.chain.coord(0), self.scene.chain.coord(1), self.scene.chain.coord(2)]
+        self.scene.chain.state().0
     }
 
     /// Velocities [x', θ', γ'] (m/s, rad/s, rad/s).
     pub fn velocities(&self) -> [f32; 3] {
-        [self.scene.chain.velocity(0), self.scene.chain.velocity(1), self.scene.chain.velocity(2)]
+        self.scene.chain.state().1
     }
 
     /// World (x, y) of pole 2's centre of mass, m (the cart's axis is at y = 0).

@@ -74,8 +74,7 @@ pub(super) fn build_reacher(physics_dt_s: f32, q: [f32; 2], dynamics: Dynamics) 
 impl Scene {
     /// Joint angles [q0, q1] (rad, q0 continuous) and velocities [q0', q1'] (rad/s).
     pub(super) fn joints(&self) -> ([f32; 2], [f32; 2]) {
-        let c = &self.chain;
-        ([c.coord(0), c.coord(1)], [c.velocity(0), c.velocity(1)])
+        self.chain.state()
     }
 
     /// Fingertip centre in the arm's plane, m.
