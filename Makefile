@@ -10,7 +10,7 @@ SCHEME  ?= dt-aware
 ARGS    ?=
 BIN     := target/release
 
-.PHONY: build run test bench fmt check clean clean-shm hparams soak robot robot-demo experiment \
+.PHONY: build run test bench bench-python fmt check clean clean-shm hparams soak robot robot-demo experiment \
 	experiment-status experiment-aggregate experiment-pack experiment-unpack slurm-up slurm-down results \
 	reference-check
 
@@ -59,7 +59,9 @@ robot-demo: build
 	[ $$rc -eq 0 ] || kill $$lrn 2>/dev/null; wait $$lrn; kill $$emu 2>/dev/null; wait; exit $$rc
 
 ## Every test: unit tests beside the code and the cross-process tests in tests/ (the Slurm
-## tests start a one-node Slurm themselves, installing slurm-wlm and munge with apt-get if missing).
+## tests start a one-node Slurm themselves, installing slurm-wlm and munge with apt-get if missing),
+## then the Python package's tests (tests/tests/python.rs: a venv in target/python-venv with
+## pinned packages from PyPI, pip install ./python, pytest python/tests).
 test:
 	$(CARGO) test --release --workspace
 
@@ -71,12 +73,25 @@ bench:
 	$(CARGO) build --release --workspace --bins
 	$(BIN)/dtppo-bench $(BENCH_ARGS)
 
+## The Python package's steps/s beside Gymnasium's MuJoCo Reacher-v5 and PyBullet's Reacher
+## (a venv in target/python-bench-venv); writes the table of docs/python.md and bench/python.json.
+## PY_BENCH_ARGS="--seconds 1 --repeats 3" for a short pass.
+PY_BENCH_ARGS ?=
+bench-python:
+	$(CARGO) build --release -p dtppo-tests --bin dtppo-python
+	$(BIN)/dtppo-python bench $(PY_BENCH_ARGS)
+
+# python/ is a crate of its own (not a workspace member): formatted and linted beside it
+# (--target-dir: python/.cargo/config.toml is only read when cargo runs inside python/).
 fmt:
 	$(CARGO) fmt --all
+	$(CARGO) fmt --manifest-path python/Cargo.toml
 
 check:
 	$(CARGO) fmt --all -- --check
+	$(CARGO) fmt --manifest-path python/Cargo.toml -- --check
 	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
+	$(CARGO) clippy --release --manifest-path python/Cargo.toml --target-dir target --all-targets -- -D warnings
 
 ## Reference runs (tests/src/bin/reference.rs) with the binaries of REF_BIN (default: this
 ## build) against the committed digests tests/reference/digests.json: a refactor keeps them,

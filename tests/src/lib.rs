@@ -2,6 +2,7 @@
 //! killing them on drop, and reading a run folder's CSV files.
 
 pub mod bench_report;
+pub mod python;
 pub mod structure;
 pub mod transport;
 
@@ -423,11 +424,11 @@ pub fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
 }
 
-/// The Python of the virtual environment `target/<name>` with `requirement` installed from
+/// The Python of the virtual environment `target/<name>` with `requirements` installed from
 /// PyPI, made on first use (CI included) and then reused; `ready` is Python code that
 /// succeeds once the environment is usable. Panics with what to install when it cannot be
 /// made: the tests that need it never skip.
-pub fn python_venv(name: &str, requirement: &str, ready: &str) -> PathBuf {
+pub fn python_venv(name: &str, requirements: &[&str], ready: &str) -> PathBuf {
     static MADE: std::sync::Mutex<Vec<(String, PathBuf)>> = std::sync::Mutex::new(Vec::new());
     const LIMIT: Duration = Duration::from_secs(900);
     let mut made = MADE.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -450,16 +451,18 @@ pub fn python_venv(name: &str, requirement: &str, ready: &str) -> PathBuf {
         let out = run_bounded(c, LIMIT);
         assert!(
             out.status.success(),
-            "cannot create the Python virtual environment {} for {requirement} (needs python3 with venv): {}",
+            "cannot create the Python virtual environment {} for {} (needs python3 with venv): {}",
             venv.display(),
+            requirements.join(" "),
             String::from_utf8_lossy(&out.stderr)
         );
         let mut c = Command::new(&py);
-        c.args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", requirement]);
+        c.args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet"]).args(requirements);
         let out = run_bounded(c, LIMIT);
         assert!(
             out.status.success() && is_ready(&py),
-            "cannot install {requirement} from PyPI into {}: {}{}",
+            "cannot install {} from PyPI into {}: {}{}",
+            requirements.join(" "),
             venv.display(),
             String::from_utf8_lossy(&out.stdout),
             String::from_utf8_lossy(&out.stderr)

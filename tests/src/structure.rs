@@ -578,8 +578,9 @@ pub fn long_functions(workspace: &Path, members: &[&str], max: usize) -> std::io
     Ok(v)
 }
 
-/// The workspace members whose source the checks read.
-pub const MEMBERS: [&str; 4] = ["common", "actor", "learner", "tests"];
+/// The crates whose source the checks read: the workspace members and `python/` (the
+/// Python package's extension, a crate of its own).
+pub const MEMBERS: [&str; 5] = ["common", "actor", "learner", "tests", "python"];
 
 #[cfg(test)]
 mod tests {

@@ -297,7 +297,7 @@ const UR_RTDE: &str = "ur-rtde==1.6.5";
 fn ur_rtde_python() -> PathBuf {
     dtppo_tests::python_venv(
         "ur-rtde-venv",
-        UR_RTDE,
+        &[UR_RTDE],
         "import importlib.metadata as m, rtde_receive, rtde_control, rtde_io, dashboard_client; \
          assert m.version('ur-rtde') == '1.6.5'",
     )

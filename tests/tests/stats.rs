@@ -19,7 +19,7 @@ const SCIPY: &str = "scipy==1.17.1";
 
 /// The Python of `target/stats-venv` with scipy, made when missing.
 fn scipy_python() -> PathBuf {
-    dtppo_tests::python_venv("stats-venv", SCIPY, "import scipy; assert scipy.__version__ == '1.17.1'")
+    dtppo_tests::python_venv("stats-venv", &[SCIPY], "import scipy; assert scipy.__version__ == '1.17.1'")
 }
 
 fn row(out: &mut String, name: &str, family: &str, parts: &[(&CellRow, f64)], e: Est, holm_p: f64) {

@@ -52,7 +52,8 @@ fn no_new_import_cycle_or_long_function_and_the_known_list_only_shrinks() {
 }
 
 /// The source files and every folder above them, relative to the workspace root: each
-/// `.rs` file under the member folders (`actor/fuzz/` included), outside build output.
+/// `.rs` and `.py` file under the member folders (`actor/fuzz/` and `python/` included),
+/// outside build output.
 fn tree_entries() -> BTreeSet<String> {
     fn walk(dir: &Path, root: &Path, out: &mut BTreeSet<String>) {
         let Ok(rd) = std::fs::read_dir(dir) else { return };
@@ -63,7 +64,7 @@ fn tree_entries() -> BTreeSet<String> {
                 if name != "target" && !name.starts_with('.') {
                     walk(&p, root, out);
                 }
-            } else if name.ends_with(".rs") {
+            } else if name.ends_with(".rs") || name.ends_with(".py") {
                 let rel = p.strip_prefix(root).expect("under the root").to_string_lossy().into_owned();
                 // The file and every folder above it, up to its crate's.
                 for (i, _) in rel.match_indices('/') {
