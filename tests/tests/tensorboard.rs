@@ -20,7 +20,7 @@ const TENSORBOARD: &str = "tensorboard==2.21.0";
 fn tensorboard_python() -> PathBuf {
     dtppo_tests::python_venv(
         "tensorboard-venv",
-        TENSORBOARD,
+        &[TENSORBOARD],
         "import importlib.metadata as m, numpy; \
          from tensorboard.backend.event_processing import event_multiplexer, event_file_loader; \
          assert m.version('tensorboard') == '2.21.0'",
