@@ -131,6 +131,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
                     .to_owned(),
             };
             let args = ActorArgs {
+                malformed_copy: None,
                 run_dir: a.run_dir,
                 run_id,
                 actor_id: a.actor_id,

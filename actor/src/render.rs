@@ -99,7 +99,7 @@ pub fn record(r: &Resolved, policy: Option<&FlatPolicy>, seed: u64) -> Result<Ep
                 |_| None,
             ))
         }
-        t @ Task::UrReacher2 => Err(RenderError::Unsupported(t.name())),
+        t @ (Task::UrReacher2 | Task::Gymnasium) => Err(RenderError::Unsupported(t.name())),
     }
 }
 

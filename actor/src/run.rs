@@ -38,6 +38,41 @@ pub struct ActorArgs {
     pub replay_until: u64,
     /// Exit when the parent process (the learner that launched this actor) dies.
     pub exit_with_parent: bool,
+    /// Also send a malformed copy of the first share, right after it (tests of the learner's
+    /// checks from an actor process: it must be refused under its reason, and only the real
+    /// share trained on).
+    pub malformed_copy: Option<Malformed>,
+}
+
+/// How the malformed copy of [`ActorArgs::malformed_copy`] is wrong, each in one field that
+/// the learner checks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Malformed {
+    /// Another wire version (refused as `wire_version`).
+    WireVersion,
+    /// Another config hash (refused as `config_hash`).
+    ConfigHash,
+    /// Policy version 0, older than any weights (refused as `stale`).
+    Stale,
+}
+
+impl Malformed {
+    /// Every kind, by the learner's name for its refusal.
+    pub const ALL: [(&'static str, Malformed); 3] =
+        [("wire_version", Malformed::WireVersion), ("config_hash", Malformed::ConfigHash), ("stale", Malformed::Stale)];
+
+    /// The kind named `name` (the learner's refusal reason).
+    pub fn parse(name: &str) -> Option<Malformed> {
+        Self::ALL.iter().find(|(n, _)| *n == name).map(|&(_, m)| m)
+    }
+
+    fn apply(self, h: &mut RolloutHeader) {
+        match self {
+            Malformed::WireVersion => h.wire_version += 1,
+            Malformed::ConfigHash => h.config_hash ^= 1,
+            Malformed::Stale => h.policy_version = 0,
+        }
+    }
 }
 
 /// Why an actor stopped with an error.
@@ -141,41 +176,78 @@ struct Stepping<'s, E: crate::env::Env> {
     next_index: &'s mut u64,
 }
 
-/// Collects one share into `slots` and sets the header's episode statistics, bootstrap
-/// observation and (under `protocol = "paper"`) the discarded surplus.
-///
-/// Under `"paper"` the actor then goes on stepping with the same policy until the episode
-/// that was running at the end of the share ends, and throws those transitions away, as the
-/// authors' code does: the next share starts a fresh episode. An episode that ends in the
-/// surplus still counts in the episode statistics (it was played); its physics steps are
-/// reported so the learner counts them against the budget.
-fn collect_share<'a, E: crate::env::Env>(
-    s: Stepping<'_, E>,
-    header: &mut RolloutHeader,
-    slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
-) -> Written {
-    let Stepping { stepper, sampler, r, next_index } = s;
-    let w = collect(Stepping { stepper, sampler, r, next_index }, header, slots);
-    // The last kept transition bootstraps from its own next observation (not, as in the
-    // authors' code, from the buffer's last one: see ppo-defaults.md).
-    header.bootstrap_obs = [0.0; MAX_OBS];
-    header.bootstrap_obs[..r.obs_dim].copy_from_slice(stepper.obs());
-    if r.config.protocol == Protocol::Paper && !w.ended {
-        let mut action = [0f32; MAX_ACT];
-        let mut final_obs = [0f32; MAX_OBS];
-        loop {
-            sampler.sample(stepper.obs(), &mut action);
-            let (step, end) = stepper.step(&action[..r.act_dim], &mut final_obs);
-            header.discarded_transitions += 1;
-            header.discarded_physics_steps += u64::from(step.physics_steps);
-            if let Some(e) = end {
-                count_episode(header, e);
-                break;
+impl<E: crate::env::Env> Stepping<'_, E> {
+    /// Collects one share into `slots` and sets the header's episode statistics, bootstrap
+    /// observation and (under `protocol = "paper"`) the discarded surplus.
+    ///
+    /// Under `"paper"` the actor then goes on stepping with the same policy until the episode
+    /// that was running at the end of the share ends, and throws those transitions away, as the
+    /// authors' code does: the next share starts a fresh episode. An episode that ends in the
+    /// surplus still counts in the episode statistics (it was played); its physics steps are
+    /// reported so the learner counts them against the budget.
+    fn collect_share<'a>(
+        mut self,
+        header: &mut RolloutHeader,
+        slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
+    ) -> Written {
+        let w = self.collect(header, slots);
+        let Stepping { stepper, sampler, r, .. } = self;
+        // The last kept transition bootstraps from its own next observation (not, as in the
+        // authors' code, from the buffer's last one: see ppo-defaults.md).
+        header.bootstrap_obs = [0.0; MAX_OBS];
+        header.bootstrap_obs[..r.obs_dim].copy_from_slice(stepper.obs());
+        if r.config.protocol == Protocol::Paper && !w.ended {
+            let mut action = [0f32; MAX_ACT];
+            let mut final_obs = [0f32; MAX_OBS];
+            loop {
+                sampler.sample(stepper.obs(), &mut action);
+                let (step, end) = stepper.step(&action[..r.act_dim], &mut final_obs);
+                header.discarded_transitions += 1;
+                header.discarded_physics_steps += u64::from(step.physics_steps);
+                if let Some(e) = end {
+                    count_episode(header, e);
+                    break;
+                }
             }
         }
+        header.nonfinite_resets = stepper.nonfinite_resets();
+        w
     }
-    header.nonfinite_resets = stepper.nonfinite_resets();
-    w
+
+    /// Steps `stepper` with the policy for one share, writing each transition in place into
+    /// `slots` and the share's episode statistics into `header`; hashes every transition as
+    /// written.
+    fn collect<'a>(
+        &mut self,
+        header: &mut RolloutHeader,
+        slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
+    ) -> Written {
+        let Stepping { stepper, sampler, r, next_index } = self;
+        let mut final_obs = [0f32; MAX_OBS];
+        let mut w = Written { digest: ShareDigest::new(), physics_steps: 0, ended: false };
+        for slot in slots {
+            let mut t = Transition { index: **next_index, ..Transition::default() };
+            **next_index += 1;
+            t.obs[..r.obs_dim].copy_from_slice(stepper.obs());
+            t.log_prob = sampler.sample(stepper.obs(), &mut t.action);
+            let (step, end) = stepper.step(&t.action[..r.act_dim], &mut final_obs);
+            t.reward = step.reward;
+            t.physics_steps = step.physics_steps;
+            t.flags =
+                if step.terminated { FLAG_TERMINATED } else { 0 } | if step.truncated { FLAG_TRUNCATED } else { 0 };
+            if step.truncated {
+                t.final_obs = final_obs;
+            }
+            w.ended = end.is_some();
+            if let Some(e) = end {
+                count_episode(header, e);
+            }
+            w.digest.push_transition(&t, r.obs_dim, r.act_dim);
+            w.physics_steps += u64::from(t.physics_steps);
+            slot.write(t);
+        }
+        w
+    }
 }
 
 /// Adds a finished episode to the share's episode statistics.
@@ -193,40 +265,6 @@ struct Written {
     physics_steps: u64,
     /// Whether the share's last transition ended an episode.
     ended: bool,
-}
-
-/// Steps `stepper` with the policy for one share, writing each transition in place into
-/// `slots` and the share's episode statistics into `header`; hashes every transition as
-/// written.
-fn collect<'a, E: crate::env::Env>(
-    s: Stepping<'_, E>,
-    header: &mut RolloutHeader,
-    slots: impl Iterator<Item = &'a mut std::mem::MaybeUninit<Transition>>,
-) -> Written {
-    let Stepping { stepper, sampler, r, next_index } = s;
-    let mut final_obs = [0f32; MAX_OBS];
-    let mut w = Written { digest: ShareDigest::new(), physics_steps: 0, ended: false };
-    for slot in slots {
-        let mut t = Transition { index: *next_index, ..Transition::default() };
-        *next_index += 1;
-        t.obs[..r.obs_dim].copy_from_slice(stepper.obs());
-        t.log_prob = sampler.sample(stepper.obs(), &mut t.action);
-        let (step, end) = stepper.step(&t.action[..r.act_dim], &mut final_obs);
-        t.reward = step.reward;
-        t.physics_steps = step.physics_steps;
-        t.flags = if step.terminated { FLAG_TERMINATED } else { 0 } | if step.truncated { FLAG_TRUNCATED } else { 0 };
-        if step.truncated {
-            t.final_obs = final_obs;
-        }
-        w.ended = end.is_some();
-        if let Some(e) = end {
-            count_episode(header, e);
-        }
-        w.digest.push_transition(&t, r.obs_dim, r.act_dim);
-        w.physics_steps += u64::from(t.physics_steps);
-        slot.write(t);
-    }
-    w
 }
 
 /// Rebuilds the actor's state for a resumed run: collects (and discards) its shares for
@@ -253,7 +291,7 @@ fn replay<E: crate::env::Env>(
             return Err(ActorError::Replay(format!("version {v} has {} weights", rec.weights.len())));
         }
         let mut header = RolloutHeader::default();
-        collect_share(Stepping { stepper, sampler, r, next_index }, &mut header, scratch.iter_mut());
+        Stepping { stepper, sampler, r, next_index }.collect_share(&mut header, scratch.iter_mut());
     }
     tracing::info!(actor = args.actor_id, versions = args.replay_until, "replayed to resume");
     Ok(args.replay_until)
@@ -291,13 +329,27 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     if args.actor_id >= cfg.actors {
         return Err(ActorError::ActorId { actor_id: args.actor_id, actors: cfg.actors });
     }
+    let environment = env::make(cfg.task, cfg.physics_dt_ms as f32 / 1000.0, cfg.dynamics)?;
+    run_with(args, &r, environment)
+}
+
+/// [`run`] with an environment built elsewhere (the Python actor's Gymnasium environment):
+/// the same ports, checks, shares and record for any [`crate::env::Env`] of `r`'s sizes.
+pub fn run_with(
+    args: &ActorArgs,
+    r: &Resolved,
+    environment: Box<dyn crate::env::Env>,
+) -> Result<ActorExit, ActorError> {
+    let cfg = &r.config;
+    if args.actor_id >= cfg.actors {
+        return Err(ActorError::ActorId { actor_id: args.actor_id, actors: cfg.actors });
+    }
     let share = r.share(args.actor_id);
     let shape = PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
     let seed = actor_seed(cfg.seed, args.actor_id);
     let env_rng = ChaCha8Rng::seed_from_u64(seed);
     let mut noise_rng = ChaCha8Rng::seed_from_u64(seed);
     noise_rng.set_stream(1);
-    let environment = env::make(cfg.task, cfg.physics_dt_ms as f32 / 1000.0, cfg.dynamics)?;
     let stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, env_rng);
     let zeros = vec![0f32; shape.flat_len()];
     let policy = FlatPolicy::new(shape, zeros).ok_or_else(|| ActorError::Mismatch("policy shape".into()))?;
@@ -312,7 +364,7 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     })?;
     let mut a = Actor {
         args,
-        r: &r,
+        r,
         share,
         incarnation,
         stepper,
@@ -321,14 +373,15 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
         stats: SendStats::default(),
         version: 0,
         next_index: 0,
+        malformed_copy: args.malformed_copy,
     };
     if args.replay_until > 0 {
-        a.version = replay(args, &r, &mut a.stepper, &mut a.sampler, &mut a.next_index)?;
+        a.version = replay(args, r, &mut a.stepper, &mut a.sampler, &mut a.next_index)?;
     }
     let parent = std::os::unix::process::parent_id();
     loop {
         // Wait for weights newer than the ones the last share used.
-        match ports.await_weights(args, &r, &mut a.sampler, a.version, parent)? {
+        match ports.await_weights(args, r, &mut a.sampler, a.version, parent)? {
             Awaited::Newer(v) => a.version = v,
             Awaited::Stop => {
                 a.report();
@@ -469,6 +522,8 @@ struct Actor<'a> {
     version: u64,
     /// Index of the next transition.
     next_index: u64,
+    /// The malformed copy still to send after the next share.
+    malformed_copy: Option<Malformed>,
 }
 
 impl Actor<'_> {
@@ -503,7 +558,7 @@ impl Actor<'_> {
         let first_index = self.next_index;
         let stepping =
             Stepping { stepper: &mut self.stepper, sampler: &mut self.sampler, r, next_index: &mut self.next_index };
-        let w = collect_share(stepping, &mut header, sample.payload_mut().iter_mut());
+        let w = stepping.collect_share(&mut header, sample.payload_mut().iter_mut());
         *sample.user_header_mut() = header;
         // Recorded before sending: a share the learner may train on is always on record.
         self.record(SentLine::Share(SentShare {
@@ -519,8 +574,18 @@ impl Actor<'_> {
         }))?;
         // SAFETY: `collect_share` above wrote every element of the slice.
         let sample = unsafe { sample.assume_init() };
+        let copy = self.malformed_copy.take().map(|m| (m, sample.payload().to_vec()));
         let delivered = sample.send().map_err(|e| ipc("rollout send")(&e))?;
         ports.rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
+        if let Some((m, payload)) = copy {
+            let mut bad = ports.publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
+            m.apply(&mut header);
+            *bad.user_header_mut() = header;
+            let bad = bad.write_from_slice(&payload);
+            bad.send().map_err(|e| ipc("rollout send")(&e))?;
+            ports.rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
+            tracing::info!(actor = self.args.actor_id, kind = ?m, "sent a malformed copy of the share");
+        }
         self.stats.shares += 1;
         self.stats.transitions += share as u64;
         if delivered == 0 {
@@ -654,7 +719,7 @@ mod tests {
         let mut header = RolloutHeader::default();
         let mut next = 0u64;
         let stepping = Stepping { stepper: &mut stepper, sampler: &mut sampler, r: &r, next_index: &mut next };
-        collect_share(stepping, &mut header, slots.iter_mut());
+        stepping.collect_share(&mut header, slots.iter_mut());
         assert_eq!((header.discarded_transitions, header.discarded_physics_steps), (100, 800));
         assert_eq!((header.episodes, header.episode_length_sum), (2, 2400), "both episodes ended and count");
         assert_eq!(next, 200, "only kept transitions take indices");
@@ -681,7 +746,7 @@ mod tests {
         let mut header = RolloutHeader::default();
         let mut next = 0u64;
         let stepping = Stepping { stepper: &mut stepper, sampler: &mut sampler, r: &r, next_index: &mut next };
-        collect_share(stepping, &mut header, slots.iter_mut());
+        stepping.collect_share(&mut header, slots.iter_mut());
         assert_eq!((header.discarded_transitions, header.discarded_physics_steps, header.episodes), (0, 0, 1));
         assert_eq!(&header.bootstrap_obs[..r.obs_dim], stepper.obs(), "the episode goes on from here");
         assert_ne!(stepper.obs()[6], 0.0, "mid-episode, the arm moves");

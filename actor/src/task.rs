@@ -11,6 +11,12 @@ pub enum EnvError {
     /// The task has no environment in this build yet.
     #[error("task `{0}` has no environment yet; allowed: reacher, double-pendulum")]
     Unsupported(&'static str),
+    /// The task is a Gymnasium environment, which a Python actor steps.
+    #[error(
+        "task `gymnasium` is stepped by a Python actor: start the learner with --no-actors and then \
+         `python -m dtppo.actor --run-dir <run folder> --env <id> --physics-step-ms <ms>` (docs/python.md)"
+    )]
+    Gymnasium,
 }
 
 /// The environment of `task` stepped at `physics_dt_s` seconds, with the mechanical model
@@ -20,6 +26,7 @@ pub fn make(task: Task, physics_dt_s: f32, dynamics: Dynamics) -> Result<Box<dyn
         Task::Reacher => Ok(Box::new(Reacher::with_dynamics(physics_dt_s, dynamics))),
         Task::DoublePendulum => Ok(Box::new(DoublePendulum::with_dynamics(physics_dt_s, dynamics))),
         Task::UrReacher2 => Err(EnvError::Unsupported(task.name())),
+        Task::Gymnasium => Err(EnvError::Gymnasium),
     }
 }
 

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::hash::fnv1a;
 use crate::hparams::{self, BaseHyperParams, HyperParams, Scheme};
+use crate::policy::MAX_ACT;
 use crate::task::Task;
 use crate::wire::MAX_OBS;
 
@@ -76,6 +77,15 @@ impl Dynamics {
 pub struct RunConfig {
     /// Task to learn.
     pub task: Task,
+    /// The Gymnasium environment id of `task = "gymnasium"` (its Python actor checks it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env_id: Option<String>,
+    /// Observation size of `task = "gymnasium"` (the built-in tasks' are fixed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obs_dim: Option<usize>,
+    /// Action size of `task = "gymnasium"` (the built-in tasks' are fixed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub act_dim: Option<usize>,
     /// Physics step in milliseconds (fixed per task: 2 Reacher, 4 double pendulum).
     pub physics_dt_ms: f64,
     /// Action cycle time δt in milliseconds; a whole multiple of `physics_dt_ms`.
@@ -119,8 +129,11 @@ pub struct RunConfig {
 }
 
 /// Every key of [`RunConfig`], in declaration order.
-pub const KEYS: [&str; 20] = [
+pub const KEYS: [&str; 23] = [
     "task",
+    "env_id",
+    "obs_dim",
+    "act_dim",
     "physics_dt_ms",
     "cycle_time_ms",
     "ref_cycle_time_ms",
@@ -240,6 +253,40 @@ impl RunConfig {
         fnv1a(json.as_bytes())
     }
 
+    /// The observation and action sizes: the built-in task's, or for `task = "gymnasium"`
+    /// the config's `obs_dim` and `act_dim` (with its `env_id`), each checked.
+    fn dims(&self) -> Result<(usize, usize), ConfigError> {
+        let gym_only = "only with task = \"gymnasium\" (a built-in task's sizes are fixed)";
+        let Some(dims) = self.task.dims() else {
+            let need = "required with task = \"gymnasium\"";
+            match self.env_id.as_deref() {
+                None => return Err(invalid("env_id", "missing", format!("a Gymnasium id, {need}"))),
+                Some("") => return Err(invalid("env_id", "\"\"", "a Gymnasium id such as \"Pendulum-v1\"")),
+                Some(_) => {}
+            }
+            let obs_dim =
+                self.obs_dim.ok_or_else(|| invalid("obs_dim", "missing", format!("1 to {MAX_OBS}, {need}")))?;
+            let act_dim =
+                self.act_dim.ok_or_else(|| invalid("act_dim", "missing", format!("1 to {MAX_ACT}, {need}")))?;
+            if obs_dim == 0 || obs_dim > MAX_OBS {
+                return Err(invalid("obs_dim", obs_dim, format!("an integer from 1 to {MAX_OBS}")));
+            }
+            if act_dim == 0 || act_dim > MAX_ACT {
+                return Err(invalid("act_dim", act_dim, format!("an integer from 1 to {MAX_ACT}")));
+            }
+            return Ok((obs_dim, act_dim));
+        };
+        if let Some(id) = &self.env_id {
+            return Err(invalid("env_id", format!("{id:?}"), gym_only));
+        }
+        for (field, v) in [("obs_dim", self.obs_dim), ("act_dim", self.act_dim)] {
+            if let Some(v) = v {
+                return Err(invalid(field, v, gym_only));
+            }
+        }
+        Ok(dims)
+    }
+
     /// Validates every field and derives the values the run uses.
     pub fn resolve(&self) -> Result<Resolved, ConfigError> {
         let positive = |field: &'static str, v: f64| {
@@ -299,9 +346,7 @@ impl RunConfig {
         if self.total_physics_steps == 0 {
             return Err(invalid("total_physics_steps", 0, "an integer ≥ 1"));
         }
-        if self.task.obs_dim() > MAX_OBS {
-            return Err(invalid("task", self.task.name(), format!("a task with at most {MAX_OBS} observations")));
-        }
+        let (obs_dim, act_dim) = self.dims()?;
         let base = BaseHyperParams {
             batch_size: self.batch_size,
             minibatch_size: self.minibatch_size,
@@ -330,8 +375,8 @@ impl RunConfig {
             hp,
             action_repeat,
             episode_physics_steps,
-            obs_dim: self.task.obs_dim(),
-            act_dim: self.task.act_dim(),
+            obs_dim,
+            act_dim,
             total_updates,
             config_hash: self.hash(),
         })
@@ -536,6 +581,32 @@ mod tests {
             ("negative budget", replace("total_physics_steps", "-10"), vec!["total_physics_steps", "-10"]),
             ("zero budget", replace("total_physics_steps", "0"), vec!["total_physics_steps", "0", "≥ 1"]),
             ("unknown task", replace("task", "\"cartpole\""), vec!["cartpole", "reacher", "double-pendulum"]),
+            (
+                "gymnasium without env_id",
+                format!("{}\nobs_dim = 3\nact_dim = 1\n", replace("task", "\"gymnasium\"")),
+                vec!["env_id", "missing", "task = \"gymnasium\""],
+            ),
+            (
+                "gymnasium without obs_dim",
+                format!("{}\nenv_id = \"Pendulum-v1\"\nact_dim = 1\n", replace("task", "\"gymnasium\"")),
+                vec!["obs_dim", "missing", "1 to 16"],
+            ),
+            (
+                "gymnasium with too many observations",
+                format!("{}\nenv_id = \"Ant-v5\"\nobs_dim = 27\nact_dim = 1\n", replace("task", "\"gymnasium\"")),
+                vec!["obs_dim", "27", "from 1 to 16"],
+            ),
+            (
+                "gymnasium with too many actions",
+                format!("{}\nenv_id = \"Ant-v5\"\nobs_dim = 3\nact_dim = 8\n", replace("task", "\"gymnasium\"")),
+                vec!["act_dim", "8", "from 1 to 4"],
+            ),
+            (
+                "env_id on a built-in task",
+                format!("{base}\nenv_id = \"Pendulum-v1\"\n"),
+                vec!["env_id", "Pendulum-v1", "only with"],
+            ),
+            ("obs_dim on a built-in task", format!("{base}\nobs_dim = 9\n"), vec!["obs_dim", "9", "sizes are fixed"]),
             ("unknown scheme", replace("scheme", "\"aware\""), vec!["aware", "dt-aware", "dt-aware-always-exp"]),
             ("unknown truncation", replace("truncation", "\"drop\""), vec!["drop", "bootstrap", "paper"]),
             ("unknown protocol", format!("{base}\nprotocol = \"sb3\"\n"), vec!["sb3", "exact-batch", "paper"]),
@@ -594,6 +665,23 @@ mod tests {
         assert_eq!(a.hash(), a.clone().hash());
         assert_ne!(actor_seed(1, 0), actor_seed(1, 1));
         assert_ne!(actor_seed(1, 0), actor_seed(2, 0));
+    }
+
+    #[test]
+    fn a_gymnasium_config_takes_its_sizes_from_the_config() {
+        let text = include_str!("../../configs/pendulum.toml");
+        let r = RunConfig::from_toml_str(text, "pendulum.toml", &Overrides::default()).expect("parses");
+        let r = r.resolve().expect("valid");
+        assert_eq!((r.config.task, r.obs_dim, r.act_dim, r.action_repeat), (Task::Gymnasium, 3, 1, 1));
+        assert_eq!(r.episode_physics_steps, 200, "10 s of 50 ms steps");
+        let mut o = Overrides::default();
+        o.set("cycle_time_ms", Some(100.0));
+        let slow = RunConfig::from_toml_str(text, "pendulum.toml", &o).expect("parses").resolve().expect("valid");
+        assert_eq!((slow.action_repeat, slow.hp.batch_size), (2, 1000), "Eq. (1) at δt = 2 δt0");
+        // The optional keys stay out of a built-in task's canonical JSON, so its hash is as before.
+        let reacher = RunConfig::from_toml_str(REACHER_TOML, "t", &Overrides::default()).expect("valid");
+        let json = serde_json::to_string(&reacher).expect("json");
+        assert!(!json.contains("env_id") && !json.contains("obs_dim"), "{json}");
     }
 
     #[test]

@@ -221,19 +221,29 @@ macro_rules! on_path {
     };
 }
 
-/// One product's operands: `dst[m, n] (+)= A[m, k] · B[k, n]`.
+/// One product's operands: `dst[m, n] (+)= A[m, k] · B[k, n]`, as [`matmul`] takes them.
 #[derive(Clone, Copy)]
-struct Mm<'a> {
-    m: usize,
-    n: usize,
-    k: usize,
-    d_rs: usize,
-    a: &'a [f32],
-    a_rs: usize,
-    a_cs: usize,
-    b: &'a [f32],
-    b_rs: usize,
-    accumulate: bool,
+pub struct Mm<'a> {
+    /// Rows of `dst` and of A.
+    pub m: usize,
+    /// Columns of `dst` and of B.
+    pub n: usize,
+    /// The summed dimension.
+    pub k: usize,
+    /// `dst`'s row stride.
+    pub d_rs: usize,
+    /// A, with `A(i, k) = a[i·a_rs + k·a_cs]`.
+    pub a: &'a [f32],
+    /// A's row stride.
+    pub a_rs: usize,
+    /// A's column stride.
+    pub a_cs: usize,
+    /// B, with `B(k, j) = b[k·b_rs + j]`.
+    pub b: &'a [f32],
+    /// B's row stride.
+    pub b_rs: usize,
+    /// Add to `dst` (else overwrite it).
+    pub accumulate: bool,
 }
 
 /// `dst[i, j] = (accumulate ? dst[i, j] : 0) + Σ_k A(i, k) · B(k, j)` in the canonical order,
@@ -257,28 +267,15 @@ pub fn matmul(
     b_rs: usize,
     accumulate: bool,
 ) {
-    matmul_on(path(), m, n, k, dst, d_rs, a, a_rs, a_cs, b, b_rs, accumulate);
+    matmul_on(path(), &Mm { m, n, k, d_rs, a, a_rs, a_cs, b, b_rs, accumulate }, dst);
 }
 
 /// [`matmul`] on a given path (the tests compare paths).
 ///
 /// # Panics
 /// As [`matmul`]; also if `path` is not available on this CPU.
-#[allow(clippy::too_many_arguments)]
-pub fn matmul_on(
-    path: KernelPath,
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: &mut [f32],
-    d_rs: usize,
-    a: &[f32],
-    a_rs: usize,
-    a_cs: usize,
-    b: &[f32],
-    b_rs: usize,
-    accumulate: bool,
-) {
+pub fn matmul_on(path: KernelPath, p: &Mm<'_>, dst: &mut [f32]) {
+    let Mm { m, n, k, d_rs, a, a_rs, a_cs, b, b_rs, .. } = *p;
     if m == 0 || n == 0 {
         return;
     }
@@ -287,8 +284,7 @@ pub fn matmul_on(
         assert!((m - 1) * a_rs + (k - 1) * a_cs < a.len(), "matmul: lhs of {} floats too small", a.len());
         assert!((k - 1) * b_rs + n <= b.len(), "matmul: rhs of {} floats too small", b.len());
     }
-    let p = Mm { m, n, k, d_rs, a, a_rs, a_cs, b, b_rs, accumulate };
-    on_path!(path, x86::matmul_avx512(&p, dst), x86::matmul_avx2(&p, dst), product::<1, 1>(&p, dst));
+    on_path!(path, x86::matmul_avx512(p, dst), x86::matmul_avx2(p, dst), product::<1, 1>(p, dst));
 }
 
 /// The product with `R` rows × `C` column chunks of accumulators at a time; the tails use
@@ -677,7 +673,7 @@ mod tests {
                     reference(m, n, k, &mut want, d_rs, &a, a_rs, a_cs, &b, b_rs, accumulate);
                     for &path in &paths {
                         let mut got = init.clone();
-                        matmul_on(path, m, n, k, &mut got, d_rs, &a, a_rs, a_cs, &b, b_rs, accumulate);
+                        matmul_on(path, &Mm { m, n, k, d_rs, a: &a, a_rs, a_cs, b: &b, b_rs, accumulate }, &mut got);
                         let same = got.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits());
                         assert!(same, "{path}: {m}x{n}x{k} transposed {transposed} accumulate {accumulate} differs");
                     }
@@ -692,7 +688,8 @@ mod tests {
         let a = [1.0e8f32, 1.0, -1.0e8, 1.0];
         let b = [1.0f32; 4];
         let mut d = [0f32];
-        matmul_on(KernelPath::best(), 1, 1, 4, &mut d, 1, &a, 4, 1, &b, 1, false);
+        let p = Mm { m: 1, n: 1, k: 4, d_rs: 1, a: &a, a_rs: 4, a_cs: 1, b: &b, b_rs: 1, accumulate: false };
+        matmul_on(KernelPath::best(), &p, &mut d);
         // In order: 1e8, 1e8 + 1 = 1e8 (f32), 0, 1. From the end it would be 0.
         assert_eq!(d[0], 1.0);
     }
@@ -770,7 +767,11 @@ mod speed {
                 let reps = 20000;
                 let t = std::time::Instant::now();
                 for _ in 0..reps {
-                    matmul_on(path, m, n, k, &mut d, n, &a, a_rs, a_cs, &b, n, true);
+                    matmul_on(
+                        path,
+                        &Mm { m, n, k, d_rs: n, a: &a, a_rs, a_cs, b: &b, b_rs: n, accumulate: true },
+                        &mut d,
+                    );
                 }
                 let s = t.elapsed().as_secs_f64() / reps as f64;
                 println!(

@@ -15,11 +15,14 @@ pub enum Task {
     // kebab-case alone would spell it `ur-reacher2`; the preset and `name()` say `ur-reacher-2`.
     #[serde(rename = "ur-reacher-2")]
     UrReacher2,
+    /// A Gymnasium environment stepped by a Python actor (`python -m dtppo.actor`): the run
+    /// config names it (`env_id`) and gives its sizes (`obs_dim`, `act_dim`).
+    Gymnasium,
 }
 
 impl Task {
     /// Every task.
-    pub const ALL: [Task; 3] = [Task::Reacher, Task::DoublePendulum, Task::UrReacher2];
+    pub const ALL: [Task; 4] = [Task::Reacher, Task::DoublePendulum, Task::UrReacher2, Task::Gymnasium];
 
     /// The name used in configs and flags.
     pub fn name(self) -> &'static str {
@@ -27,22 +30,18 @@ impl Task {
             Task::Reacher => "reacher",
             Task::DoublePendulum => "double-pendulum",
             Task::UrReacher2 => "ur-reacher-2",
+            Task::Gymnasium => "gymnasium",
         }
     }
 
-    /// Observation size.
-    pub fn obs_dim(self) -> usize {
+    /// Observation and action sizes of a built-in task; `None` for a Gymnasium task, whose
+    /// sizes are the run config's `obs_dim` and `act_dim`.
+    pub fn dims(self) -> Option<(usize, usize)> {
         match self {
-            Task::Reacher | Task::DoublePendulum => 9,
-            Task::UrReacher2 => 8,
-        }
-    }
-
-    /// Action size.
-    pub fn act_dim(self) -> usize {
-        match self {
-            Task::Reacher | Task::UrReacher2 => 2,
-            Task::DoublePendulum => 1,
+            Task::Reacher => Some((9, 2)),
+            Task::DoublePendulum => Some((9, 1)),
+            Task::UrReacher2 => Some((8, 2)),
+            Task::Gymnasium => None,
         }
     }
 }

@@ -492,6 +492,15 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
     if run_id.is_empty() || !run_id.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
         anyhow::bail!("invalid value for `run_id`: {run_id:?}; allowed: letters, digits, '-', '_', '.'");
     }
+    anyhow::ensure!(
+        a.no_actors || resolved.config.task != common::task::Task::Gymnasium,
+        "task `gymnasium`: its actors are Python processes; run with --no-actors, then start \
+         `python -m dtppo.actor --run-dir {} --env {} --physics-step-ms {}` for each of the {} actors (docs/python.md)",
+        runs_dir.join(&run_id).display(),
+        resolved.config.env_id.as_deref().unwrap_or("<id>"),
+        resolved.config.physics_dt_ms,
+        resolved.config.actors
+    );
     let actor_bin = if a.no_actors {
         None
     } else {

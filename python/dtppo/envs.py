@@ -45,7 +45,8 @@ class DtppoEnv(gymnasium.Env):
             raise TypeError(f"render_mode {render_mode!r}: these environments do not render (`actor render` does)")
         self.render_mode = render_mode
         self._native = NativeEnv(task, cycle_time_ms=float(cycle_time_ms), dynamics=dynamics, **config)
-        n_obs, n_act = self._native.obs_dim, self._native.act_dim
+        spec = self._native.task_spec
+        n_obs, n_act = spec.obs_dim, spec.act_dim
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
         # The policy's range; the environment clips the torque or force itself and charges
         # the electricity cost on the action as given, as the Rust actor does.
@@ -56,12 +57,12 @@ class DtppoEnv(gymnasium.Env):
     @property
     def action_repeat(self) -> int:
         """Physics steps per agent step, k = δt / physics step."""
-        return self._native.action_repeat
+        return self._native.task_spec.action_repeat
 
     @property
     def max_episode_steps(self) -> int:
         """The time limit in agent steps (the last one may be a partial repeat)."""
-        return self._native.max_episode_steps
+        return self._native.task_spec.max_episode_steps
 
     @property
     def native(self) -> NativeEnv:

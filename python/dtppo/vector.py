@@ -29,7 +29,8 @@ class DtppoVectorEnv(gymnasium.vector.VectorEnv):
         config.pop("max_episode_steps", None)  # make_vec may pass the spec's; the tasks end episodes themselves
         self._native = NativeVecEnv(task, num_envs, cycle_time_ms=float(cycle_time_ms), dynamics=dynamics, **config)
         self.num_envs = num_envs
-        n_obs, n_act = self._native.obs_dim, self._native.act_dim
+        spec = self._native.task_spec
+        n_obs, n_act = spec.obs_dim, spec.act_dim
         self.single_observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
         self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (n_act,), np.float32)
         self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, num_envs)

@@ -50,3 +50,54 @@ pub fn resolve(task: &str, overrides: Vec<(String, Value)>) -> PyResult<Resolved
         .and_then(|c| c.resolve())
         .map_err(|e| PyValueError::new_err(e.to_string()))
 }
+
+/// What a resolved task is, as both `Env` and `VecEnv` report it (`native.task_spec`): the
+/// sizes, the action repeat k, the time limit and the config it came from.
+#[pyclass(module = "dtppo._native", frozen, get_all)]
+#[derive(Debug, Clone)]
+pub struct TaskSpec {
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub act_dim: usize,
+    /// Physics steps per agent step, k = δt / physics step.
+    pub action_repeat: usize,
+    /// The time limit in physics steps.
+    pub episode_physics_steps: usize,
+    /// The time limit in agent steps (the last one may be a partial repeat).
+    pub max_episode_steps: usize,
+    /// Cycle time δt in milliseconds.
+    pub cycle_time_ms: f64,
+    /// Physics step in milliseconds.
+    pub physics_dt_ms: f64,
+    /// The task's name.
+    pub task: &'static str,
+    /// The mechanical model: `geometry` or `pybullet`.
+    pub dynamics: &'static str,
+    /// The Gymnasium id of a `gymnasium` task (`None` for a built-in one).
+    pub env_id: Option<String>,
+}
+
+impl From<&Resolved> for TaskSpec {
+    fn from(r: &Resolved) -> TaskSpec {
+        TaskSpec {
+            obs_dim: r.obs_dim,
+            act_dim: r.act_dim,
+            action_repeat: r.action_repeat,
+            episode_physics_steps: r.episode_physics_steps,
+            max_episode_steps: r.episode_physics_steps.div_ceil(r.action_repeat),
+            cycle_time_ms: r.config.cycle_time_ms,
+            physics_dt_ms: r.config.physics_dt_ms,
+            task: r.config.task.name(),
+            dynamics: r.config.dynamics.name(),
+            env_id: r.config.env_id.clone(),
+        }
+    }
+}
+
+#[pymethods]
+impl TaskSpec {
+    fn __repr__(&self) -> String {
+        format!("{self:?}")
+    }
+}

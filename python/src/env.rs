@@ -12,7 +12,7 @@ use pyo3::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{Value, resolve};
+use crate::config::{TaskSpec, Value, resolve};
 
 /// The actor's stepper of one environment (boxed as `actor::task::make` returns it).
 pub type Stepper = Repeated<Box<dyn actor::env::Env>>;
@@ -90,58 +90,10 @@ impl Env {
         Ok((obs, step.reward, step.terminated, step.truncated, step.physics_steps))
     }
 
-    /// Observation size.
+    /// The task as resolved: sizes, action repeat, time limit, cycle time, dynamics.
     #[getter]
-    fn obs_dim(&self) -> usize {
-        self.resolved.obs_dim
-    }
-
-    /// Action size.
-    #[getter]
-    fn act_dim(&self) -> usize {
-        self.resolved.act_dim
-    }
-
-    /// Physics steps per agent step, k = δt / physics step.
-    #[getter]
-    fn action_repeat(&self) -> usize {
-        self.resolved.action_repeat
-    }
-
-    /// The time limit in physics steps.
-    #[getter]
-    fn episode_physics_steps(&self) -> usize {
-        self.resolved.episode_physics_steps
-    }
-
-    /// The time limit in agent steps (the last one may be a partial repeat).
-    #[getter]
-    fn max_episode_steps(&self) -> usize {
-        self.resolved.episode_physics_steps.div_ceil(self.resolved.action_repeat)
-    }
-
-    /// Cycle time δt in milliseconds.
-    #[getter]
-    fn cycle_time_ms(&self) -> f64 {
-        self.resolved.config.cycle_time_ms
-    }
-
-    /// Physics step in milliseconds.
-    #[getter]
-    fn physics_dt_ms(&self) -> f64 {
-        self.resolved.config.physics_dt_ms
-    }
-
-    /// The task's name.
-    #[getter]
-    fn task(&self) -> &'static str {
-        self.resolved.config.task.name()
-    }
-
-    /// The mechanical model: `geometry` or `pybullet`.
-    #[getter]
-    fn dynamics(&self) -> &'static str {
-        self.resolved.config.dynamics.name()
+    fn task_spec(&self) -> TaskSpec {
+        TaskSpec::from(&self.resolved)
     }
 
     /// Episodes ended because the physics produced a non-finite value.

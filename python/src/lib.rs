@@ -2,6 +2,7 @@
 //! ([`env::Env`], [`vec_env::VecEnv`]) and Eq. (1) ([`hparams`]), each computed by the
 //! workspace's own code (`actor`, `common`), never re-implemented here.
 
+mod actor;
 mod config;
 mod env;
 mod vec_env;
@@ -46,11 +47,14 @@ fn hparams<'py>(
     Ok(d)
 }
 
-/// The module: `Env`, `VecEnv`, `hparams`.
+/// The module: `Env`, `VecEnv`, `TaskSpec`, `hparams`.
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<env::Env>()?;
     m.add_class::<vec_env::VecEnv>()?;
+    m.add_class::<config::TaskSpec>()?;
     m.add_function(wrap_pyfunction!(hparams, m)?)?;
+    m.add_function(wrap_pyfunction!(actor::run_actor, m)?)?;
+    m.add_function(wrap_pyfunction!(actor::run_spec, m)?)?;
     Ok(())
 }

@@ -9,7 +9,7 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::config::{Value, resolve};
+use crate::config::{TaskSpec, Value, resolve};
 use crate::env::{Stepper, stepper};
 
 /// What one batched step returned: observations `[n, obs]` (a reset environment's first
@@ -119,28 +119,10 @@ impl VecEnv {
         self.threads
     }
 
-    /// Observation size.
+    /// The task as resolved: sizes, action repeat, time limit, cycle time, dynamics.
     #[getter]
-    fn obs_dim(&self) -> usize {
-        self.resolved.obs_dim
-    }
-
-    /// Action size.
-    #[getter]
-    fn act_dim(&self) -> usize {
-        self.resolved.act_dim
-    }
-
-    /// Physics steps per agent step, k.
-    #[getter]
-    fn action_repeat(&self) -> usize {
-        self.resolved.action_repeat
-    }
-
-    /// The time limit in agent steps.
-    #[getter]
-    fn max_episode_steps(&self) -> usize {
-        self.resolved.episode_physics_steps.div_ceil(self.resolved.action_repeat)
+    fn task_spec(&self) -> TaskSpec {
+        TaskSpec::from(&self.resolved)
     }
 }
 

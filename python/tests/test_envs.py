@@ -91,7 +91,7 @@ def test_action_repeat_and_time_limit_are_the_configs(env_id, dt, k, limit):
         taken.append(info["physics_steps"])
         assert not terminated
     assert len(taken) == limit and taken[0] == k
-    assert sum(taken) == env.native.episode_physics_steps
+    assert sum(taken) == env.native.task_spec.episode_physics_steps
 
 
 def test_a_cycle_time_that_is_no_multiple_of_the_physics_step_is_refused():

@@ -192,6 +192,68 @@ impl Audit {
     }
 }
 
+/// The per-reason rejection counters in the last row of `metrics.csv`, by reason name.
+pub fn rejections(s: &Scratch) -> std::collections::BTreeMap<String, f64> {
+    let m = Csv::read(&s.run_dir().join("metrics.csv"));
+    m.header
+        .iter()
+        .filter_map(|h| h.strip_prefix("rejected/"))
+        .map(|r| (r.to_owned(), m.col(&format!("rejected/{r}")).last().copied().unwrap_or(f64::NAN)))
+        .collect()
+}
+
+/// Audits a finished run from outside: every share the learner trained on must be one the
+/// actors recorded sending, bit for bit (digest of the batch rows against the actors' own
+/// digests), each used once, in order, every recorded share used unless its actor was cut
+/// off; the learner's step counters must equal the actors' counts. Then the run's own
+/// files: versions, rejections (`expected` per reason, the rest 0) and the final checkpoint.
+pub fn check_run_expecting(s: &Scratch, actors: usize, expected: &[(&str, f64)]) -> Audit {
+    check_run_tolerating(s, actors, expected, &[])
+}
+
+/// [`check_run_expecting`], where the reasons in `tolerated` may count anything: they must
+/// then match the shares the audit found refused.
+pub fn check_run_tolerating(s: &Scratch, actors: usize, expected: &[(&str, f64)], tolerated: &[&str]) -> Audit {
+    let dir = s.run_dir();
+    let m = meta(&dir);
+    let b = m["resolved"]["hp"]["batch_size"].as_u64().expect("b_δt in meta.json");
+    let updates = m["resolved"]["total_updates"].as_u64().expect("updates in meta.json") as usize;
+    let a = audit_run(&dir, actors, b);
+    assert!(a.clean(), "audit of {}: {:#?}", dir.display(), a.problems);
+    assert_eq!(a.updates, updates, "every update of the budget was done");
+    assert_eq!(a.transitions, updates as u64 * b, "the actors' count of transitions used is the budget");
+    assert!(a.incarnations >= actors && a.stopped >= actors, "every actor recorded its shares: {a:?}");
+    let metrics = Csv::read(&dir.join("metrics.csv"));
+    let versions = metrics.col("policy_version");
+    for (i, v) in versions.iter().enumerate() {
+        assert_eq!(*v as usize, i + 2, "policy version advances by one per update");
+    }
+    let got = rejections(s);
+    assert_eq!(got.len(), 9, "one counter per reason: {got:?}");
+    for (reason, n) in &got {
+        if tolerated.contains(&reason.as_str()) {
+            let refused = a.refused.get(reason).copied().unwrap_or(0) as f64;
+            assert_eq!(*n, refused, "rejected/{reason}: each refusal was of a share an actor recorded sending");
+            continue;
+        }
+        let want = expected.iter().find(|(r, _)| r == reason).map_or(0.0, |&(_, n)| n);
+        assert_eq!(*n, want, "rejected/{reason}");
+    }
+    let total: f64 = got.values().sum();
+    assert_eq!(metrics.col("rejected_samples").last().copied(), Some(total), "rejected_samples is the sum");
+    let ckpt = common::policy::PolicyCheckpoint::read(&dir.join("checkpoint.json")).expect("final checkpoint");
+    assert_eq!(ckpt.updates as usize, updates);
+    assert!(ckpt.flat_policy().is_some());
+    a
+}
+
+/// [`check_run_expecting`] no rejection, every actor process stopped by the learner.
+pub fn check_run(s: &Scratch, actors: usize) -> Audit {
+    let a = check_run_expecting(s, actors, &[]);
+    assert_eq!((a.incarnations, a.stopped, a.unused_tail), (actors, actors, 0), "no actor was cut off: {a:?}");
+    a
+}
+
 /// Compares the actors' own records (`sent/*.jsonl`, written by each actor process before
 /// it sends a share) with what the learner trained on (`batches.csv`: each share's digest
 /// computed from the batch rows) and with the learner's counters (`metrics.csv`), for the run

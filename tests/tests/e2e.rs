@@ -2,73 +2,14 @@
 
 use std::time::Duration;
 
-use dtppo_tests::{Audit, Csv, Scratch, audit_run, children, log_file, meta, run_bounded, tail, wait_exit};
+use dtppo_tests::{
+    Csv, Scratch, check_run, check_run_expecting, check_run_tolerating, children, log_file, meta, run_bounded, tail,
+    wait_exit,
+};
 
 use crate::learner_run;
 
 const LIMIT: Duration = Duration::from_secs(600);
-
-/// The per-reason rejection counters in the last row of `metrics.csv`, by reason name.
-fn rejections(s: &Scratch) -> std::collections::BTreeMap<String, f64> {
-    let m = Csv::read(&s.run_dir().join("metrics.csv"));
-    m.header
-        .iter()
-        .filter_map(|h| h.strip_prefix("rejected/"))
-        .map(|r| (r.to_owned(), m.col(&format!("rejected/{r}")).last().copied().unwrap_or(f64::NAN)))
-        .collect()
-}
-
-/// Audits a finished run from outside: every share the learner trained on must be one the
-/// actors recorded sending, bit for bit (digest of the batch rows against the actors' own
-/// digests), each used once, in order, every recorded share used unless its actor was cut
-/// off; the learner's step counters must equal the actors' counts. Then the run's own
-/// files: versions, rejections (`expected` per reason, the rest 0) and the final checkpoint.
-fn check_run_expecting(s: &Scratch, actors: usize, expected: &[(&str, f64)]) -> Audit {
-    check_run_tolerating(s, actors, expected, &[])
-}
-
-/// [`check_run_expecting`], where the reasons in `tolerated` may count anything: they must
-/// then match the shares the audit found refused.
-fn check_run_tolerating(s: &Scratch, actors: usize, expected: &[(&str, f64)], tolerated: &[&str]) -> Audit {
-    let dir = s.run_dir();
-    let m = meta(&dir);
-    let b = m["resolved"]["hp"]["batch_size"].as_u64().expect("b_δt in meta.json");
-    let updates = m["resolved"]["total_updates"].as_u64().expect("updates in meta.json") as usize;
-    let a = audit_run(&dir, actors, b);
-    assert!(a.clean(), "audit of {}: {:#?}", dir.display(), a.problems);
-    assert_eq!(a.updates, updates, "every update of the budget was done");
-    assert_eq!(a.transitions, updates as u64 * b, "the actors' count of transitions used is the budget");
-    assert!(a.incarnations >= actors && a.stopped >= actors, "every actor recorded its shares: {a:?}");
-    let metrics = Csv::read(&dir.join("metrics.csv"));
-    let versions = metrics.col("policy_version");
-    for (i, v) in versions.iter().enumerate() {
-        assert_eq!(*v as usize, i + 2, "policy version advances by one per update");
-    }
-    let got = rejections(s);
-    assert_eq!(got.len(), 9, "one counter per reason: {got:?}");
-    for (reason, n) in &got {
-        if tolerated.contains(&reason.as_str()) {
-            let refused = a.refused.get(reason).copied().unwrap_or(0) as f64;
-            assert_eq!(*n, refused, "rejected/{reason}: each refusal was of a share an actor recorded sending");
-            continue;
-        }
-        let want = expected.iter().find(|(r, _)| r == reason).map_or(0.0, |&(_, n)| n);
-        assert_eq!(*n, want, "rejected/{reason}");
-    }
-    let total: f64 = got.values().sum();
-    assert_eq!(metrics.col("rejected_samples").last().copied(), Some(total), "rejected_samples is the sum");
-    let ckpt = common::policy::PolicyCheckpoint::read(&dir.join("checkpoint.json")).expect("final checkpoint");
-    assert_eq!(ckpt.updates as usize, updates);
-    assert!(ckpt.flat_policy().is_some());
-    a
-}
-
-/// [`check_run_expecting`] no rejection, every actor process stopped by the learner.
-fn check_run(s: &Scratch, actors: usize) -> Audit {
-    let a = check_run_expecting(s, actors, &[]);
-    assert_eq!((a.incarnations, a.stopped, a.unused_tail), (actors, actors, 0), "no actor was cut off: {a:?}");
-    a
-}
 
 #[test]
 fn two_actors_fill_every_batch_exactly_in_order() {
@@ -507,38 +448,8 @@ fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
 
     // The same run, its learner SIGKILLed after update 7 (actors then exit on their own).
     let s = Scratch::new("resume");
-    let mut c = learner_run(&s, &budget);
-    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
-    let mut g = dtppo_tests::Guard(c.spawn().expect("learner should start"));
-    let metrics = s.run_dir().join("metrics.csv");
-    let start = std::time::Instant::now();
-    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count().saturating_sub(1)) < 7 {
-        assert!(start.elapsed() < LIMIT && g.0.try_wait().expect("waitable").is_none(), "run ended early");
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let kids = children(g.0.id());
-    let _ = g.0.kill();
-    let _ = g.0.wait();
-    // The orphaned actors notice that their learner died and exit by themselves.
-    for pid in kids {
-        let gone = || {
-            !std::path::Path::new(&format!("/proc/{pid}")).exists()
-                || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|st| st.contains(") Z "))
-        };
-        while !gone() {
-            assert!(start.elapsed() < LIMIT, "actor {pid} outlived its learner");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
+    let states = crate::kill_after_updates(&s, &budget, 7, LIMIT);
     // Damage the newest checkpoint: it must be refused and the previous one used.
-    let ckpts = s.run_dir().join("checkpoints");
-    let mut states: Vec<_> = std::fs::read_dir(&ckpts)
-        .expect("checkpoints folder")
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    states.sort();
     assert!(states.len() >= 2, "two checkpoints are kept: {states:?}");
     let newest = states.last().expect("a checkpoint").clone();
     let len = std::fs::metadata(&newest).expect("size").len();
@@ -563,7 +474,7 @@ fn a_killed_learner_resumes_and_reproduces_the_uninterrupted_run() {
     assert_eq!((a.incarnations, a.stopped), (4, 2), "{a:?}");
     assert_eq!(leftovers(&s.run_id), Vec::<String>::new(), "the killed run's shared memory is gone");
     // The policy is also stored as safetensors with the documented tensor names.
-    let st = std::fs::read_dir(&ckpts)
+    let st = std::fs::read_dir(s.run_dir().join("checkpoints"))
         .expect("ckpts")
         .flatten()
         .find(|e| e.file_name().to_string_lossy().ends_with(".safetensors"));

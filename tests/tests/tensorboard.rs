@@ -6,9 +6,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use dtppo_tests::{Csv, Guard, Scratch, children, repo_root, run_bounded};
+use dtppo_tests::{Csv, Scratch, repo_root, run_bounded};
 use learner::tensorboard::{self, Contents, Event};
 
 use crate::learner_run;
@@ -118,38 +118,9 @@ fn event_files_hold_every_metrics_value_at_its_physics_step_and_a_torn_tail_lose
 fn a_resumed_run_gives_each_step_once_in_its_event_files() {
     let budget = ["--total-physics-steps", "320000", "--seed", "4", "--checkpoint-every", "2"];
     let s = Scratch::new("tb-resume");
-    let mut c = learner_run(&s, &budget);
-    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
-    let mut g = Guard(c.spawn().expect("learner should start"));
-    let metrics = s.run_dir().join("metrics.csv");
-    let start = Instant::now();
-    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count().saturating_sub(1)) < 7 {
-        assert!(start.elapsed() < LIMIT && g.0.try_wait().expect("waitable").is_none(), "run ended early");
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let kids = children(g.0.id());
-    let _ = g.0.kill(); // SIGKILL
-    let _ = g.0.wait();
-    for pid in kids {
-        let gone = || {
-            !Path::new(&format!("/proc/{pid}")).exists()
-                || std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|st| st.contains(") Z "))
-        };
-        while !gone() {
-            assert!(start.elapsed() < LIMIT, "actor {pid} outlived its learner");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
+    let states = crate::kill_after_updates(&s, &budget, 7, LIMIT);
     // The newest checkpoint goes, so the resume starts at least two updates before the
     // killed learner's last event: those steps are written again after the resume.
-    let ckpts = s.run_dir().join("checkpoints");
-    let mut states: Vec<_> = std::fs::read_dir(&ckpts)
-        .expect("checkpoints")
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    states.sort();
     assert!(states.len() >= 2, "two checkpoints kept: {states:?}");
     std::fs::remove_file(states.last().expect("newest")).expect("remove the newest checkpoint");
     let resume_from = learner::resume::load(&states[states.len() - 2]).expect("intact").update;
@@ -164,7 +135,7 @@ fn a_resumed_run_gives_each_step_once_in_its_event_files() {
     let out = run_bounded(r, LIMIT);
     assert!(out.status.success(), "resume failed: {}", String::from_utf8_lossy(&out.stderr));
 
-    let metrics = Csv::read(&metrics);
+    let metrics = Csv::read(&s.run_dir().join("metrics.csv"));
     let line = check(&s.runs_dir);
     assert!(line.starts_with(&format!("ok 1 runs {} rows ", metrics.rows.len())), "{line}");
     let (_, c) = only_event_file(&s.run_dir());

@@ -143,7 +143,7 @@ fn measure(case: Case, seconds: f64, seed: u64) -> Result<f64, EnvError> {
     let Case { task, dt, k, limit, dynamics, with_policy } = case;
     let env = make(task, dt, dynamics)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
+    let (obs_dim, act_dim) = (env.obs_dim(), env.act_dim());
     let shape = PolicyShape { obs_dim, act_dim };
     let weights: Vec<f32> = (0..shape.flat_len()).map(|_| rng.random_range(-0.2..0.2)).collect();
     let policy = FlatPolicy::new(shape, weights).expect("random weights should fit the shape");

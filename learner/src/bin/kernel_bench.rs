@@ -88,7 +88,8 @@ fn main() {
                     }
                 }
                 let rhs = if tb { &bt } else { &b };
-                kernel::matmul_on(path, m, n, k, &mut d, n, &a, a_rs, a_cs, rhs, n, false);
+                let p = kernel::Mm { m, n, k, d_rs: n, a: &a, a_rs, a_cs, b: rhs, b_rs: n, accumulate: false };
+                kernel::matmul_on(path, &p, &mut d);
                 std::hint::black_box(&d);
             });
             let (b_rs, b_cs) = if tb { (1, k) } else { (n, 1) };

@@ -85,7 +85,8 @@ fn main() {
     let mut rows = Vec::new();
     for dt in CYCLE_TIMES_MS {
         let hp = scale(&BASE, REF_CYCLE_TIME_MS, dt, Scheme::DtAware);
-        let mut ppo = Ppo::new(PpoConfig::paper(task.obs_dim(), task.act_dim(), hp.num_minibatches, args.seed));
+        let (obs_dim, act_dim) = task.dims().expect("a built-in task");
+        let mut ppo = Ppo::new(PpoConfig::paper(obs_dim, act_dim, hp.num_minibatches, args.seed));
         let batch = random_batch(&ppo, hp.batch_size, args.seed);
         ppo.update(&batch); // warm-up: workspaces, allocator, caches
         let mut update_s = Vec::with_capacity(reps);

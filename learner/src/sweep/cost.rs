@@ -28,6 +28,8 @@ pub fn estimate_s(physics_steps: u64, c: &RunCost) -> f64 {
     let physics_us = match c.task {
         Task::DoublePendulum => 2.6,
         Task::Reacher | Task::UrReacher2 => 1.9,
+        // Pendulum-v1 through the Python actor (one Python call a physics step).
+        Task::Gymnasium => 25.0,
     };
     let physics = physics_steps as f64;
     let agent = physics / c.action_repeat.max(1) as f64;

@@ -250,7 +250,7 @@ mod tests {
     #[test]
     fn obs_capacity_fits_every_task() {
         for t in common::task::Task::ALL {
-            assert!(t.obs_dim() <= MAX_OBS);
+            assert!(t.dims().is_none_or(|(obs, _)| obs <= MAX_OBS), "{t:?}");
         }
     }
 }
