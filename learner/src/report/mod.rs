@@ -120,7 +120,7 @@ pub fn render(figures: &Path) -> Result<(String, String), ReportError> {
     let csv = claims_csv(&all);
     let mut p = String::new();
     intro(&mut p);
-    verdict_table(&mut p, &all);
+    verdict_table(&mut p, &all, &build_notes(figures)?);
     p += &what_ran(figures)?;
     let (full, budget_tested) = at_the_papers_budget(figures, &all)?;
     p += &full;
@@ -232,22 +232,69 @@ fn intro(p: &mut String) {
           it uses. The numbers are in `docs/figures/claims.csv`.\n\n";
 }
 
-/// The page's "Verdicts" table: per claim, both verdicts and the measure.
-fn verdict_table(p: &mut String, all: &[[Verdict; 2]]) {
+/// The page's "Verdicts" table: per claim, both verdicts and the measure; a verdict that
+/// compares figures run with different arithmetic says so (`notes`, from [`build_notes`]).
+fn verdict_table(p: &mut String, all: &[[Verdict; 2]], notes: &[[Option<String>; 2]]) {
     *p += "## Verdicts\n\n| claim | the paper | faithful | dtppo default | measure |\n|---|---|---|---|---|\n";
-    for (c, [f, d]) in CLAIMS.iter().zip(all) {
-        let word = |v: &Verdict| {
-            if v.word == Word::NotRun {
+    for ((c, [f, d]), [nf, nd]) in CLAIMS.iter().zip(all).zip(notes) {
+        let word = |v: &Verdict, note: &Option<String>| {
+            let w = if v.word == Word::NotRun {
                 "not run yet".to_owned()
             } else if v.word == Word::Undecided {
                 format!("**undecided** at n = {} seeds", v.seeds)
             } else {
                 format!("**{}** ({} seeds)", v.word.text(), v.seeds)
+            };
+            match note {
+                Some(n) if v.word != Word::NotRun => format!("{w}; {n}"),
+                _ => w,
             }
         };
         let measure = if f.word != Word::NotRun { f.measure } else { d.measure };
-        let _ = writeln!(p, "| {} | {} | {} | {} | {} |", c.id, c.paper, word(f), word(d), measure);
+        let _ = writeln!(p, "| {} | {} | {} | {} | {} |", c.id, c.paper, word(f, nf), word(d, nd), measure);
     }
+}
+
+/// Per claim and preset ([`PRESETS`] order), what [`mixed_arithmetic`] says of the figures
+/// the verdict reads.
+fn build_notes(figures: &Path) -> Result<Vec<[Option<String>; 2]>, ReportError> {
+    let mut notes = Vec::new();
+    for c in &CLAIMS {
+        let mut pair = [None, None];
+        for (slot, (preset, _)) in pair.iter_mut().zip(PRESETS) {
+            let mut ran = Vec::new();
+            for fig in c.figs {
+                if let Some(f) = Figure::load(figures, fig, preset)? {
+                    ran.push((*fig, f.ran));
+                }
+            }
+            *slot = mixed_arithmetic(&ran);
+        }
+        notes.push(pair);
+    }
+    Ok(notes)
+}
+
+/// When a verdict compares two or more figures whose runs did not all record one and the
+/// same kernel order (the arithmetic), what differs, e.g. "compares fig6, not recorded
+/// (before the canonical kernel), with fig3, fma-sequential-k/v1"; `None` when they agree
+/// or the verdict reads one figure.
+pub fn mixed_arithmetic(ran: &[(&str, claims::Ran)]) -> Option<String> {
+    if ran.len() < 2 {
+        return None;
+    }
+    let kernel = |r: &claims::Ran| match r {
+        claims::Ran::Recorded { kernels, .. } => kernels.join(" and "),
+        claims::Ran::Unrecorded => "not recorded (before the canonical kernel)".to_owned(),
+    };
+    let first = kernel(&ran[0].1);
+    let same = ran.iter().all(|(_, r)| matches!(r, claims::Ran::Recorded { kernels, .. } if kernels.len() == 1))
+        && ran.iter().all(|(_, r)| kernel(r) == first);
+    if same {
+        return None;
+    }
+    let parts: Vec<String> = ran.iter().map(|(fig, r)| format!("{fig}, {}", kernel(r))).collect();
+    Some(format!("compares {}", parts.join(", with ")))
 }
 
 /// The page's "Where the two experiments disagree" and "Where the faithful experiment
@@ -538,6 +585,31 @@ pub fn run(figures: &Path, out: &Path, check: bool) -> Result<(), ReportError> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_verdict_across_arithmetic_says_so() {
+        use super::claims::Ran;
+        let canonical = |b: &str| Ran::Recorded {
+            runs: 5,
+            builds: vec![b.to_owned()],
+            kernels: vec!["fma-sequential-k/v1".to_owned()],
+        };
+        // Two figures of one kernel order (builds may differ: the order fixes the bits).
+        assert_eq!(super::mixed_arithmetic(&[("fig7", canonical("a")), ("fig3", canonical("b"))]), None);
+        // One figure alone is never a comparison.
+        assert_eq!(super::mixed_arithmetic(&[("fig2", Ran::Unrecorded)]), None);
+        let note = super::mixed_arithmetic(&[("fig6", Ran::Unrecorded), ("fig3", canonical("a"))]).expect("mixed");
+        assert_eq!(note, "compares fig6, not recorded (before the canonical kernel), with fig3, fma-sequential-k/v1");
+        let two = Ran::Recorded {
+            runs: 9,
+            builds: vec!["a".into()],
+            kernels: vec!["fma-sequential-k/v1".into(), "unrecorded".into()],
+        };
+        assert!(
+            super::mixed_arithmetic(&[("fig7", two), ("fig3", canonical("a"))]).is_some(),
+            "a figure of two orders"
+        );
+    }
+
     use super::*;
 
     /// `claims.csv` reads back as it is written: its quantity names hold commas and stay one
