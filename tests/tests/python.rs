@@ -36,7 +36,10 @@ fn python() -> &'static (PathBuf, Duration, Duration) {
 }
 
 /// `learner run` of Pendulum-v1 (`configs/pendulum.toml`) in `s`, waiting for Python actors.
+/// The test environment is made first: making it can take longer than the learner waits
+/// for its first shares (cargo runs these tests side by side, and one of them makes it).
 fn pendulum_learner(s: &Scratch, extra: &[&str]) -> Guard {
+    python();
     let mut c = Command::new(LEARNER);
     c.current_dir(repo_root())
         .args(["run", "--config", "configs/pendulum.toml", "--no-actors", "--quiet", "--run-id", &s.run_id])
@@ -84,8 +87,8 @@ fn pendulum_from_python_learns_with_the_rust_learner_at_two_cycle_times() {
     // δt0 = 50 ms (k 1, one actor) and δt = 100 ms (k 2, two actors; Eq. (1) halves b).
     for (dt, actors) in [(50usize, 1usize), (100, 2)] {
         let s = Scratch::new(&format!("pendulum-{dt}"));
-        let start = Instant::now();
         let learner = pendulum_learner(&s, &["--cycle-time-ms", &dt.to_string(), "--actors", &actors.to_string()]);
+        let start = Instant::now();
         let mut a: Vec<Guard> = (0..actors).map(|id| python_actor(&s, id, &[])).collect();
         finish(&s, learner, &mut a, start);
         // Every share trained on is one a Python actor recorded sending, bit for bit.
@@ -103,8 +106,8 @@ fn pendulum_from_python_learns_with_the_rust_learner_at_two_cycle_times() {
 #[test]
 fn a_malformed_copy_from_a_python_actor_is_refused_under_its_reason() {
     let s = Scratch::new("pendulum-rogue");
-    let start = Instant::now();
     let learner = pendulum_learner(&s, &["--actors", "3", "--total-physics-steps", "10000"]);
+    let start = Instant::now();
     let reasons = ["wire_version", "config_hash", "stale"];
     let mut a: Vec<Guard> =
         reasons.iter().enumerate().map(|(id, r)| python_actor(&s, id, &["--send-malformed-copy", r])).collect();
@@ -119,8 +122,8 @@ fn a_malformed_copy_from_a_python_actor_is_refused_under_its_reason() {
 #[test]
 fn a_killed_python_actor_is_replaced_and_no_batch_is_short_or_stale() {
     let s = Scratch::new("pendulum-kill");
-    let start = Instant::now();
     let mut learner = pendulum_learner(&s, &[]);
+    let start = Instant::now();
     let mut first = python_actor(&s, 0, &[]);
     let metrics = s.run_dir().join("metrics.csv");
     while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count().saturating_sub(1)) < 5 {

@@ -158,6 +158,32 @@ impl Figure {
     pub fn seeds_at(&self, dt: f64, ts: &[f64]) -> usize {
         ts.iter().filter_map(|&t| self.cell(None, dt, Some(t))).map(|c| c.seeds).min().unwrap_or(0)
     }
+
+    /// Overall average return of the run of `cell` with `seed`, from `runs.csv`.
+    fn value(&self, cell: &str, seed: u64) -> Option<f64> {
+        self.runs.iter().find(|r| r.0 == cell && r.1 == seed).map(|r| r.2)
+    }
+
+    /// The seeds (ascending) that every one of `cells` has a finished run for.
+    fn seeds_of_all(&self, cells: &[&CellRow]) -> Vec<u64> {
+        let Some(first) = cells.first() else { return Vec::new() };
+        let mut seeds: Vec<u64> = self.runs.iter().filter(|r| r.0 == first.key).map(|r| r.1).collect();
+        seeds.sort_unstable();
+        seeds.dedup();
+        seeds.retain(|&s| cells.iter().all(|c| self.value(&c.key, s).is_some()));
+        seeds
+    }
+
+    /// `cell`'s mean and standard error over `seeds` (each must have a run).
+    fn sample(&self, cell: &str, seeds: &[u64]) -> Est {
+        Est::of_sample(&seeds.iter().map(|&s| self.value(cell, s).unwrap_or(f64::NAN)).collect::<Vec<_>>())
+    }
+
+    /// `a − b` paired over `seeds` (df n − 1).
+    fn paired(&self, a: &str, b: &str, seeds: &[u64]) -> Est {
+        let v = |c, s| self.value(c, s).unwrap_or(f64::NAN);
+        Est::of_sample(&seeds.iter().map(|&s| v(a, s) - v(b, s)).collect::<Vec<_>>())
+    }
 }
 
 /// What the numbers say about a claim.
@@ -504,30 +530,52 @@ pub fn claim5(fig4: Option<&Figure>) -> Result<Verdict, ReportError> {
 }
 
 /// Fig. 2's caption: tuning b per δt beats the default b at most δt (the best of several
-/// cells is biased upward: that is the point of tuning, and the page says so).
+/// cells is biased upward: that is the point of tuning, and the page says so). Per δt, b is
+/// chosen on the tuning seeds (those every cell at that δt has: the preset's seeds) and
+/// tested on the seeds that only the chosen cell and the default cell have (the test set,
+/// `more_seeds`); a δt with fewer than 3 test seeds is tested leaving one tuning seed out.
 pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, ReportError> {
-    const MEASURE: &str = "overall average return, best b per δt − b = 2000, b chosen leaving the tested seed out";
+    const MEASURE: &str =
+        "overall average return, best b per δt − b = 2000, b chosen on other seeds than those it is tested on";
     let Some(f) = fig2 else { return Ok(Verdict::not_run(MEASURE)) };
     let mut numbers = Vec::new();
     let mut diffs = Vec::new();
+    let mut tested_n = Vec::new();
     for dt in f.dts() {
         let at: Vec<&CellRow> = f.cells.iter().filter(|c| c.dt == dt).collect();
-        let (Some(def), Some(best)) = (
-            at.iter().find(|c| c.batch_size == default_b),
-            at.iter().max_by(|a, b| a.overall.mean.total_cmp(&b.overall.mean)),
-        ) else {
+        let Some(def) = at.iter().find(|c| c.batch_size == default_b) else { continue };
+        let tuning = f.seeds_of_all(&at);
+        if tuning.len() < 3 {
             continue;
-        };
+        }
+        let on = |c: &CellRow, seeds: &[u64]| f.sample(&c.key, seeds);
+        let best = at.iter().max_by(|a, b| on(a, &tuning).mean.total_cmp(&on(b, &tuning).mean)).unwrap_or(def);
         let edge =
             at.iter().all(|c| c.batch_size <= best.batch_size) || at.iter().all(|c| c.batch_size >= best.batch_size);
         let edge = if edge { ", at the grid's edge" } else { "" };
+        let seeds = seed_range(&tuning);
         numbers.push(Quantity::est(
-            format!("δt {dt} (best b {}{edge}): tuned − default, in-sample (biased upward)", best.batch_size),
-            best.overall.minus(def.overall),
+            format!(
+                "δt {dt} (best b {} on seeds {seeds}{edge}): tuned − default, in-sample (biased upward)",
+                best.batch_size
+            ),
+            on(best, &tuning).minus(on(def, &tuning)),
         ));
-        let Some(d) = leave_one_seed_out(f, &at, def) else { continue };
-        numbers.push(Quantity::est(format!("δt {dt}: tuned − default, b chosen without the tested seed"), d));
+        let test: Vec<u64> = f.seeds_of_all(&[best, def]).into_iter().filter(|s| !tuning.contains(s)).collect();
+        let (name, d, n) = if test.len() >= 3 {
+            let d = f.paired(&best.key, &def.key, &test);
+            (
+                format!("δt {dt}: tuned − default on test seeds {} (b chosen on seeds {seeds})", seed_range(&test)),
+                d,
+                test.len(),
+            )
+        } else {
+            let d = leave_one_seed_out(f, &at, def, &tuning);
+            (format!("δt {dt}: tuned − default, b chosen without the tested seed (seeds {seeds})"), d, tuning.len())
+        };
+        numbers.push(Quantity::est(name, d));
         diffs.push(d);
+        tested_n.push(n);
     }
     if diffs.is_empty() {
         return Ok(Verdict::not_run(MEASURE));
@@ -544,35 +592,33 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
     } else {
         Word::Undecided
     };
-    Ok(Verdict { word, measure: MEASURE, numbers, seeds: f.min_seeds() })
+    Ok(Verdict { word, measure: MEASURE, numbers, seeds: tested_n.into_iter().min().unwrap_or(0) })
 }
 
-/// Tuned − default at one δt without peeking: for each seed, b is the best of `cells` on
-/// the *other* seeds' mean, and the seed's run at that b minus its run at the default b is
-/// one paired difference; their mean and standard error over seeds (df n − 1). `None`
-/// without per-run rows for every cell, or with fewer than 3 common seeds.
-fn leave_one_seed_out(f: &Figure, cells: &[&CellRow], default: &CellRow) -> Option<Est> {
-    let value = |cell: &str, seed: u64| f.runs.iter().find(|r| r.0 == cell && r.1 == seed).map(|r| r.2);
-    let mut seeds: Vec<u64> = f.runs.iter().filter(|r| r.0 == default.key).map(|r| r.1).collect();
-    seeds.retain(|&s| cells.iter().all(|c| value(&c.key, s).is_some()));
-    if seeds.len() < 3 {
-        return None;
+/// Seeds as `a–b` when consecutive, else listed.
+fn seed_range(seeds: &[u64]) -> String {
+    match (seeds.first(), seeds.last()) {
+        (Some(a), Some(b)) if b - a + 1 == seeds.len() as u64 => format!("{a}–{b}"),
+        _ => seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", "),
     }
+}
+
+/// Tuned − default at one δt without peeking, on the tuning seeds: for each seed, b is
+/// the best of `cells` on the *other* seeds' mean, and the seed's run at that b minus its
+/// run at the default b is one paired difference; their mean and standard error over
+/// seeds (df n − 1).
+fn leave_one_seed_out(f: &Figure, cells: &[&CellRow], default: &CellRow, seeds: &[u64]) -> Est {
     let diffs: Vec<f64> = seeds
         .iter()
         .map(|&held| {
-            let others = |c: &CellRow| {
-                let v: Vec<f64> = seeds.iter().filter(|&&s| s != held).filter_map(|&s| value(&c.key, s)).collect();
-                v.iter().sum::<f64>() / v.len() as f64
-            };
-            let chosen = cells.iter().max_by(|a, b| others(a).total_cmp(&others(b))).unwrap_or(&default);
-            value(&chosen.key, held).unwrap_or(f64::NAN) - value(&default.key, held).unwrap_or(f64::NAN)
+            let others: Vec<u64> = seeds.iter().copied().filter(|&s| s != held).collect();
+            let chosen =
+                cells.iter().max_by(|a, b| f.sample(&a.key, &others).mean.total_cmp(&f.sample(&b.key, &others).mean));
+            let chosen = chosen.map_or(&default.key, |c| &c.key);
+            f.value(chosen, held).unwrap_or(f64::NAN) - f.value(&default.key, held).unwrap_or(f64::NAN)
         })
         .collect();
-    let n = diffs.len();
-    let mean = diffs.iter().sum::<f64>() / n as f64;
-    let var = diffs.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-    Some(Est::of_cell(mean, (var / n as f64).sqrt(), n))
+    Est::of_sample(&diffs)
 }
 
 #[cfg(test)]

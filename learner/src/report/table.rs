@@ -158,6 +158,14 @@ impl Est {
         Est { mean, se, dfw }
     }
 
+    /// The mean of `xs` with its standard error (sample sd/√n), as a cell of `xs.len()` seeds.
+    pub fn of_sample(xs: &[f64]) -> Est {
+        let n = xs.len();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0);
+        Est::of_cell(mean, (var / n as f64).sqrt(), n)
+    }
+
     /// A value with a standard error but no degrees of freedom (no test).
     pub fn plain(mean: f64, se: f64) -> Est {
         Est { mean, se, dfw: f64::NAN }

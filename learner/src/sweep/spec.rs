@@ -181,6 +181,12 @@ pub struct Preset {
     /// seeds of these, keep their run ids and flags, so a resumed sweep runs only the new seeds.
     #[serde(default)]
     pub more_seeds: Vec<MoreSeeds>,
+    /// Cells beyond the grid's product (`[[presets.<p>.more_cells]]`): each entry is a grid
+    /// over the preset's (the axes it names replace the preset's), and the cells of its
+    /// product that the grid lacks are added after the grid's own, with the preset's seeds
+    /// (and `more_seeds`). Widens one δt's b range without the whole product.
+    #[serde(default)]
+    pub more_cells: Vec<Grid>,
 }
 
 /// Cells that get more seeds than their preset's.
@@ -362,6 +368,55 @@ impl Spec {
         if g.batch_time_s.is_some() && g.batch_size.is_some() {
             return Err(invalid("grid", "batch_time_s and batch_size", "at most one of batch_time_s, batch_size"));
         }
+        let mut cells = Vec::new();
+        let mut runs = Vec::new();
+        self.expand(&g, p, preset, &mut cells, &mut runs)?;
+        let mut keys: Vec<&str> = cells.iter().map(|c| c.key.as_str()).collect();
+        keys.sort_unstable();
+        if let Some(w) = keys.windows(2).find(|w| w[0] == w[1]) {
+            return Err(invalid("grid", format!("cell {} twice", w[0]), "distinct axis values"));
+        }
+        for (i, more) in p.more_cells.iter().enumerate() {
+            let sub = g.overlay(more);
+            if sub.batch_time_s.is_some() && sub.batch_size.is_some() {
+                let allowed = "the grid's own batch axis (batch_time_s or batch_size)";
+                return Err(invalid(&format!("more_cells[{i}]"), "batch_time_s and batch_size", allowed));
+            }
+            let (mut extra, mut extra_runs) = (Vec::new(), Vec::new());
+            self.expand(&sub, p, preset, &mut extra, &mut extra_runs)?;
+            let before = cells.len();
+            for mut c in extra {
+                if cells.iter().any(|k| k.key == c.key) {
+                    continue;
+                }
+                let index = cells.len();
+                runs.extend(extra_runs.iter().filter(|r| r.cell == c.index).cloned().map(|mut r| {
+                    r.cell = index;
+                    r
+                }));
+                c.index = index;
+                cells.push(c);
+            }
+            if cells.len() == before {
+                return Err(invalid(
+                    &format!("more_cells[{i}]"),
+                    format!("{more:?}"),
+                    "an entry that adds at least one cell the grid lacks",
+                ));
+            }
+        }
+        Ok(Plan { name: self.name.clone(), preset: preset.to_owned(), grid: g, cells, runs })
+    }
+
+    /// Appends the cells and runs of grid `g`'s product under preset `p` to `cells` and `runs`.
+    fn expand(
+        &self,
+        g: &Grid,
+        p: &Preset,
+        preset: &str,
+        cells: &mut Vec<Cell>,
+        runs: &mut Vec<RunPlan>,
+    ) -> Result<(), SweepError> {
         let ratio = g.batch_to_minibatch.unwrap_or(DEFAULT_BATCH_TO_MINIBATCH);
         if !(ratio.is_finite() && ratio >= 1.0) {
             return Err(invalid("batch_to_minibatch", ratio, "a number ≥ 1"));
@@ -403,8 +458,6 @@ impl Spec {
             }
         }
 
-        let mut cells = Vec::new();
-        let mut runs = Vec::new();
         for &task in &tasks {
             for &dt in &dts {
                 for &scheme in &schemes {
@@ -430,12 +483,7 @@ impl Spec {
                 }
             }
         }
-        let mut keys: Vec<&str> = cells.iter().map(|c| c.key.as_str()).collect();
-        keys.sort_unstable();
-        if let Some(w) = keys.windows(2).find(|w| w[0] == w[1]) {
-            return Err(invalid("grid", format!("cell {} twice", w[0]), "distinct axis values"));
-        }
-        Ok(Plan { name: self.name.clone(), preset: preset.to_owned(), grid: g, cells, runs })
+        Ok(())
     }
 
     /// One cell: resolves its config (seed aside) and builds the `learner run` flags.
@@ -648,6 +696,34 @@ mod tests {
         let fewer = format!("{}\n[[presets.quick.more_seeds]]\nseeds = 1", spec(grid));
         let e = Spec::parse(&fewer, "t").expect("parses").plan("quick").expect_err("fewer seeds");
         assert!(e.to_string().contains("more_seeds.seeds") && e.to_string().contains("only adds"), "{e}");
+    }
+
+    #[test]
+    fn more_cells_adds_only_the_named_cells_and_keeps_every_other_run() {
+        let grid = "[grid]\ncycle_time_ms = [2.0, 16.0]\nbatch_size = [500, 2000]";
+        let base = Spec::parse(&spec(grid), "t").expect("parses").plan("quick").expect("plan");
+        let more = "\n[[presets.quick.more_cells]]\ncycle_time_ms = [2.0]\nbatch_size = [2000, 8000]\n\
+                    [[presets.quick.more_seeds]]\nbatch_size = [8000]\nseeds = 3";
+        let plan = Spec::parse(&format!("{}{more}", spec(grid)), "t").expect("parses").plan("quick").expect("plan");
+        let keys = |p: &Plan| p.cells.iter().map(|c| (c.cycle_time_ms, c.batch_size)).collect::<Vec<_>>();
+        // Only δt 2, b 8000 is new (δt 2, b 2000 is in the grid already); δt 16 gets no b 8000.
+        assert_eq!(keys(&base), [(2.0, 500), (2.0, 2000), (16.0, 500), (16.0, 2000)]);
+        assert_eq!(keys(&plan), [(2.0, 500), (2.0, 2000), (16.0, 500), (16.0, 2000), (2.0, 8000)]);
+        assert!(plan.cells.iter().enumerate().all(|(i, c)| c.index == i), "indices follow the order");
+        let new: Vec<(usize, u64)> = plan.runs.iter().filter(|r| r.cell == 4).map(|r| (r.cell, r.seed)).collect();
+        assert_eq!(new, [(4, 1), (4, 2), (4, 3)], "the added cell takes more_seeds too");
+        assert!(plan.runs.iter().filter(|r| r.cell == 4).all(|r| r.args.iter().any(|a| a == "--set=batch_size=8000")));
+        assert_eq!(plan.runs.len(), base.runs.len() + 3);
+        for r in &base.runs {
+            let same = plan.runs.iter().find(|q| q.run_id == r.run_id).expect("kept");
+            assert_eq!((same.cell, &same.args), (r.cell, &r.args));
+        }
+        let nothing = format!("{}\n[[presets.quick.more_cells]]\ncycle_time_ms = [16.0]", spec(grid));
+        let e = Spec::parse(&nothing, "t").expect("parses").plan("quick").expect_err("adds nothing");
+        assert!(e.to_string().contains("more_cells[0]") && e.to_string().contains("adds at least one cell"), "{e}");
+        let axis = format!("{}\n[[presets.quick.more_cells]]\nbatch_time_s = [8.0]", spec(grid));
+        let e = Spec::parse(&axis, "t").expect("parses").plan("quick").expect_err("two batch axes");
+        assert!(e.to_string().contains("more_cells[0]") && e.to_string().contains("batch axis"), "{e}");
     }
 
     #[test]

@@ -216,6 +216,38 @@ fn fig2_chooses_b_without_the_seed_it_tests() {
 }
 
 #[test]
+fn fig2_chooses_b_on_the_tuning_seeds_and_tests_it_on_the_others() {
+    // δt 2: seeds 1–3 in every cell (the tuning set), seeds 4–6 at b 8000 and b 2000 only.
+    // On seeds 1–3 b 8000 is best (14 against 12). b 2000's test seeds lift its cell mean to
+    // 16.5, above b 8000's 15.0: choosing on cell means would pick the default and print 0.
+    let mk = |b: usize, mean: f64| CellRow {
+        batch_size: b,
+        key: format!("b{b}"),
+        ..cell(2.0, "default", 0.0, (mean, 1.0), (0.0, 1.0))
+    };
+    let mut runs = Vec::new();
+    for (cell, values) in [
+        ("b500", &[9.0, 11.0, 10.0][..]),
+        ("b2000", &[11.0, 12.0, 13.0, 20.0, 21.0, 22.0]),
+        ("b8000", &[13.0, 14.0, 15.0, 15.0, 17.0, 16.0]),
+    ] {
+        runs.extend(values.iter().enumerate().map(|(i, &v)| (cell.to_owned(), i as u64 + 1, v)));
+    }
+    let cells = vec![mk(500, 10.0), mk(2000, 16.5), mk(8000, 15.0)];
+    let f = Figure { cells, curves: None, ran: Ran::Unrecorded, runs };
+    let v = claim_fig2(Some(&f), 2000).expect("computes");
+    assert!(v.numbers[0].name.contains("best b 8000 on seeds 1–3, at the grid's edge"), "{:?}", v.numbers[0].name);
+    assert!((v.numbers[0].value.mean - 2.0).abs() < 1e-12, "in-sample on seeds 1–3: {:?}", v.numbers[0]);
+    let test = &v.numbers[1];
+    assert!(test.name.contains("on test seeds 4–6 (b chosen on seeds 1–3)"), "{:?}", test.name);
+    // Paired over seeds 4–6: 15 − 20, 17 − 21, 16 − 22 = −5, −4, −6.
+    assert!((test.value.mean + 5.0).abs() < 1e-12 && (test.value.se - (1.0f64 / 3.0).sqrt()).abs() < 1e-12, "{test:?}");
+    assert!((test.value.df() - 2.0).abs() < 1e-9, "paired: df n − 1");
+    assert_eq!(v.seeds, 3, "n is the test set's");
+    assert_eq!(v.word, Word::Undecided);
+}
+
+#[test]
 fn quantities_show_counts_whole_and_other_values_to_a_tenth() {
     let q = |mean: f64, se: f64, name: &str| Quantity::est(name, Est::of_cell(mean, se, 5)).show();
     assert_eq!(q(60.0, f64::NAN, "pairs"), "60");
