@@ -31,6 +31,35 @@ enum Cmd {
     Render(RenderArgs),
     /// Join a running UR-Reacher-2 learner with a real or emulated UR5 over RTDE.
     Robot(Box<crate::robot::cli::RobotCli>),
+    /// On the learner's host: carry remote actors' shares into shared memory and the weights
+    /// back out over zenoh (started by `learner run --remote-actors`).
+    Bridge(BridgeCli),
+}
+
+#[derive(Debug, Args)]
+struct BridgeCli {
+    /// The learner's run folder.
+    #[arg(long)]
+    run_dir: PathBuf,
+    /// Run id (shared-memory and zenoh key prefix) [default: the run folder's name].
+    #[arg(long)]
+    run_id: Option<String>,
+    /// zenoh endpoint to listen on.
+    #[arg(long, default_value = "tcp/0.0.0.0:7447")]
+    listen: String,
+    /// Actor ids from this one up to the config's `actors` are remote.
+    #[arg(long)]
+    first_remote: usize,
+    /// The learner resumed from this update: a remote actor's first join replays 1..=N.
+    #[arg(long, default_value_t = 0)]
+    replay_until: u64,
+    /// On a resume, the transition index the learner expects next from each actor,
+    /// comma-separated by actor id (a remote actor replays only when that gets it there).
+    #[arg(long, value_delimiter = ',', num_args = 0..)]
+    resume_next_index: Vec<u64>,
+    /// Exit when the parent process (the learner) dies.
+    #[arg(long)]
+    exit_with_parent: bool,
 }
 
 #[derive(Debug, Args)]
@@ -53,6 +82,46 @@ struct RunArgs {
     /// Exit when the parent process dies (set by the learner for the actors it launches).
     #[arg(long)]
     exit_with_parent: bool,
+    /// Be a remote actor: join the run through its learner host's bridge at this zenoh
+    /// endpoint (`tcp/<host>:<port>`) instead of shared memory; `--run-dir` is then this
+    /// host's folder for the run (config and weights log come from the bridge) and
+    /// `--run-id` is required. See docs/hosts.md.
+    #[arg(long, value_name = "ENDPOINT", requires = "run_id")]
+    connect: Option<String>,
+}
+
+/// The run id of `--run-id`, or the run folder's name.
+fn run_id_of(run_id: Option<String>, run_dir: &std::path::Path) -> anyhow::Result<String> {
+    match run_id {
+        Some(id) => Ok(id),
+        None => Ok(run_dir
+            .file_name()
+            .and_then(|n| n.to_str())
+            .context("run folder has no name; pass --run-id")?
+            .to_owned()),
+    }
+}
+
+/// `actor run`: a local actor over shared memory, or with `--connect` a remote one.
+fn run_actor(a: RunArgs) -> anyhow::Result<ExitCode> {
+    let run_id = run_id_of(a.run_id, &a.run_dir)?;
+    let args = ActorArgs {
+        run_dir: a.run_dir,
+        run_id,
+        actor_id: a.actor_id,
+        learner_timeout: Duration::from_secs_f64(a.learner_timeout_s.max(0.1)),
+        replay_until: a.replay_until,
+        exit_with_parent: a.exit_with_parent,
+        malformed_copy: None,
+    };
+    let exit = match &a.connect {
+        Some(endpoint) => crate::remote::client::run(&args, endpoint)?,
+        None => run(&args)?,
+    };
+    Ok(match exit {
+        ActorExit::Stopped => ExitCode::SUCCESS,
+        ActorExit::Interrupted => ExitCode::from(130),
+    })
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -120,29 +189,19 @@ pub fn main() -> ExitCode {
 fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Cmd::Robot(a) => a.run(),
-        Cmd::Run(a) => {
-            let run_id = match a.run_id {
-                Some(id) => id,
-                None => a
-                    .run_dir
-                    .file_name()
-                    .and_then(|n| n.to_str())
-                    .context("run folder has no name; pass --run-id")?
-                    .to_owned(),
-            };
-            let args = ActorArgs {
-                malformed_copy: None,
+        Cmd::Run(a) => run_actor(a),
+        Cmd::Bridge(a) => {
+            let run_id = run_id_of(a.run_id, &a.run_dir)?;
+            crate::remote::bridge::run(&crate::remote::bridge::BridgeArgs {
                 run_dir: a.run_dir,
                 run_id,
-                actor_id: a.actor_id,
-                learner_timeout: Duration::from_secs_f64(a.learner_timeout_s.max(0.1)),
+                listen: a.listen,
+                first_remote: a.first_remote,
                 replay_until: a.replay_until,
+                resume_next_index: a.resume_next_index,
                 exit_with_parent: a.exit_with_parent,
-            };
-            match run(&args)? {
-                ActorExit::Stopped => Ok(ExitCode::SUCCESS),
-                ActorExit::Interrupted => Ok(ExitCode::from(130)),
-            }
+            })?;
+            Ok(ExitCode::SUCCESS)
         }
         Cmd::Render(a) => {
             let task = common::task::Task::ALL

@@ -270,7 +270,7 @@ struct Written {
 /// Rebuilds the actor's state for a resumed run: collects (and discards) its shares for
 /// versions 1..=`replay_until` with the exact weights the learner logged, which leaves
 /// environment, noise and counters bit for bit where the interrupted run had them.
-fn replay<E: crate::env::Env>(
+pub(crate) fn replay<E: crate::env::Env>(
     args: &ActorArgs,
     r: &Resolved,
     stepper: &mut Repeated<E>,
@@ -333,6 +333,29 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     run_with(args, &r, environment)
 }
 
+/// The environment stepper and policy sampler of actor `actor_id` of run `r` over
+/// `environment`, seeded as every actor of that id is (local, remote or Python), with zero
+/// weights until the first arrive; and the seed.
+pub(crate) fn actor_parts(
+    actor_id: usize,
+    r: &Resolved,
+    environment: Box<dyn crate::env::Env>,
+) -> Result<(Repeated<Box<dyn crate::env::Env>>, Sampler, u64), ActorError> {
+    let cfg = &r.config;
+    if actor_id >= cfg.actors {
+        return Err(ActorError::ActorId { actor_id, actors: cfg.actors });
+    }
+    let shape = PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
+    let seed = actor_seed(cfg.seed, actor_id);
+    let env_rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut noise_rng = ChaCha8Rng::seed_from_u64(seed);
+    noise_rng.set_stream(1);
+    let stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, env_rng);
+    let zeros = vec![0f32; shape.flat_len()];
+    let policy = FlatPolicy::new(shape, zeros).ok_or_else(|| ActorError::Mismatch("policy shape".into()))?;
+    Ok((stepper, Sampler::new(policy, noise_rng), seed))
+}
+
 /// [`run`] with an environment built elsewhere (the Python actor's Gymnasium environment):
 /// the same ports, checks, shares and record for any [`crate::env::Env`] of `r`'s sizes.
 pub fn run_with(
@@ -340,41 +363,13 @@ pub fn run_with(
     r: &Resolved,
     environment: Box<dyn crate::env::Env>,
 ) -> Result<ActorExit, ActorError> {
-    let cfg = &r.config;
-    if args.actor_id >= cfg.actors {
-        return Err(ActorError::ActorId { actor_id: args.actor_id, actors: cfg.actors });
-    }
+    let (stepper, sampler, seed) = actor_parts(args.actor_id, r, environment)?;
     let share = r.share(args.actor_id);
-    let shape = PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
-    let seed = actor_seed(cfg.seed, args.actor_id);
-    let env_rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut noise_rng = ChaCha8Rng::seed_from_u64(seed);
-    noise_rng.set_stream(1);
-    let stepper = Repeated::new(environment, r.action_repeat, r.episode_physics_steps, env_rng);
-    let zeros = vec![0f32; shape.flat_len()];
-    let policy = FlatPolicy::new(shape, zeros).ok_or_else(|| ActorError::Mismatch("policy shape".into()))?;
-    let sampler = Sampler::new(policy, noise_rng);
 
-    let ports = Ports::open(args, cfg.actors, share)?;
+    let ports = Ports::open(args, r.config.actors, share)?;
     tracing::info!(actor = args.actor_id, share, seed, "actor attached");
 
-    let incarnation = incarnation_id();
-    let sent_log = SentLog::create(&args.run_dir, args.actor_id, incarnation).map_err(|source| {
-        ActorError::SentLog { path: common::audit::sent_path(&args.run_dir, args.actor_id, incarnation), source }
-    })?;
-    let mut a = Actor {
-        args,
-        r,
-        share,
-        incarnation,
-        stepper,
-        sampler,
-        sent_log,
-        stats: SendStats::default(),
-        version: 0,
-        next_index: 0,
-        malformed_copy: args.malformed_copy,
-    };
+    let mut a = Actor::new(args, r, stepper, sampler)?;
     if args.replay_until > 0 {
         a.version = replay(args, r, &mut a.stepper, &mut a.sampler, &mut a.next_index)?;
     }
@@ -506,44 +501,72 @@ impl Ports {
     }
 }
 
-/// What a simulated actor carries from share to share.
-struct Actor<'a> {
+/// What an actor carries from share to share (a local one's or a remote one's).
+pub(crate) struct Actor<'a> {
     args: &'a ActorArgs,
     r: &'a Resolved,
     /// Transitions per share.
-    share: usize,
-    /// This process's [`incarnation_id`].
-    incarnation: u64,
-    stepper: Repeated<Box<dyn crate::env::Env>>,
-    sampler: Sampler,
+    pub(crate) share: usize,
+    /// This actor's [`incarnation_id`] (a remote actor takes a new one each time it joins).
+    pub(crate) incarnation: u64,
+    pub(crate) stepper: Repeated<Box<dyn crate::env::Env>>,
+    pub(crate) sampler: Sampler,
     sent_log: SentLog,
-    stats: SendStats,
+    pub(crate) stats: SendStats,
     /// Policy version of the weights in `sampler`.
-    version: u64,
+    pub(crate) version: u64,
     /// Index of the next transition.
-    next_index: u64,
+    pub(crate) next_index: u64,
     /// The malformed copy still to send after the next share.
     malformed_copy: Option<Malformed>,
 }
 
-impl Actor<'_> {
+impl<'a> Actor<'a> {
+    /// A new incarnation of actor `args.actor_id` with its own sent log in `args.run_dir`.
+    pub(crate) fn new(
+        args: &'a ActorArgs,
+        r: &'a Resolved,
+        stepper: Repeated<Box<dyn crate::env::Env>>,
+        sampler: Sampler,
+    ) -> Result<Actor<'a>, ActorError> {
+        let incarnation = incarnation_id();
+        let sent_log = SentLog::create(&args.run_dir, args.actor_id, incarnation).map_err(|source| {
+            ActorError::SentLog { path: common::audit::sent_path(&args.run_dir, args.actor_id, incarnation), source }
+        })?;
+        Ok(Actor {
+            args,
+            r,
+            share: r.share(args.actor_id),
+            incarnation,
+            stepper,
+            sampler,
+            sent_log,
+            stats: SendStats::default(),
+            version: 0,
+            next_index: 0,
+            malformed_copy: args.malformed_copy,
+        })
+    }
+
     /// Appends `line` to the sent log.
-    fn record(&mut self, line: SentLine) -> Result<(), ActorError> {
+    pub(crate) fn record(&mut self, line: SentLine) -> Result<(), ActorError> {
         self.sent_log
             .write(&line)
             .map_err(|source| ActorError::SentLog { path: self.sent_log.path().to_owned(), source })
     }
 
     /// Logs what this actor sent.
-    fn report(&self) {
+    pub(crate) fn report(&self) {
         self.stats.report(self.args.actor_id, self.stepper.nonfinite_resets());
     }
 
-    /// Collects one share with the current weights straight into a loaned sample, records
-    /// it in the sent log, sends it and tells the learner.
-    fn send_share(&mut self, ports: &Ports) -> Result<(), ActorError> {
+    /// Collects one share with the current weights into `slots` (exactly `self.share` of
+    /// them), records it in the sent log and returns its header: what the learner receives.
+    pub(crate) fn fill<'s>(
+        &mut self,
+        slots: impl Iterator<Item = &'s mut std::mem::MaybeUninit<Transition>>,
+    ) -> Result<RolloutHeader, ActorError> {
         let (r, share) = (self.r, self.share);
-        let mut sample = ports.publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
         let mut header = RolloutHeader {
             wire_version: WIRE_VERSION,
             actor_id: self.args.actor_id as u32,
@@ -558,8 +581,7 @@ impl Actor<'_> {
         let first_index = self.next_index;
         let stepping =
             Stepping { stepper: &mut self.stepper, sampler: &mut self.sampler, r, next_index: &mut self.next_index };
-        let w = stepping.collect_share(&mut header, sample.payload_mut().iter_mut());
-        *sample.user_header_mut() = header;
+        let w = stepping.collect_share(&mut header, slots);
         // Recorded before sending: a share the learner may train on is always on record.
         self.record(SentLine::Share(SentShare {
             policy_version: self.version,
@@ -572,7 +594,17 @@ impl Actor<'_> {
             episodes: u64::from(header.episodes),
             digest: w.digest.finish(&header.bootstrap_obs[..r.obs_dim]),
         }))?;
-        // SAFETY: `collect_share` above wrote every element of the slice.
+        Ok(header)
+    }
+
+    /// Collects one share with the current weights straight into a loaned sample, records
+    /// it in the sent log, sends it and tells the learner.
+    fn send_share(&mut self, ports: &Ports) -> Result<(), ActorError> {
+        let share = self.share;
+        let mut sample = ports.publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
+        let mut header = self.fill(sample.payload_mut().iter_mut())?;
+        *sample.user_header_mut() = header;
+        // SAFETY: `fill` above wrote every element of the slice.
         let sample = unsafe { sample.assume_init() };
         let copy = self.malformed_copy.take().map(|m| (m, sample.payload().to_vec()));
         let delivered = sample.send().map_err(|e| ipc("rollout send")(&e))?;
@@ -599,10 +631,10 @@ impl Actor<'_> {
 
 /// What an actor sent, logged when it exits.
 #[derive(Debug, Default, Clone, Copy)]
-struct SendStats {
-    shares: u64,
-    transitions: u64,
-    undelivered: u64,
+pub(crate) struct SendStats {
+    pub(crate) shares: u64,
+    pub(crate) transitions: u64,
+    pub(crate) undelivered: u64,
 }
 
 impl SendStats {

@@ -335,6 +335,14 @@ struct RunArgs {
     /// the config is the run's own (config flags are refused).
     #[arg(long, value_name = "RUN_DIR")]
     resume: Option<PathBuf>,
+    /// How many of the run's actors are on other hosts: the last ones by id. They join
+    /// through a bridge this learner starts (`actor bridge`, listening at --remote-listen);
+    /// see docs/hosts.md. Not part of the config: the same run may mix hosts differently.
+    #[arg(long, default_value_t = 0)]
+    remote_actors: usize,
+    /// zenoh endpoint the bridge listens on for remote actors.
+    #[arg(long, default_value = "tcp/0.0.0.0:7447", value_name = "ENDPOINT")]
+    remote_listen: String,
 }
 
 #[derive(Debug, Args)]
@@ -501,6 +509,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         resolved.config.physics_dt_ms,
         resolved.config.actors
     );
+    let remote = remote_actors(&a, &resolved)?;
     let actor_bin = if a.no_actors {
         None
     } else {
@@ -525,6 +534,7 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         progress: !a.quiet,
         actor_timeout: Duration::from_secs_f64(a.actor_timeout_s.max(0.1)),
         max_restarts: a.max_restarts,
+        remote,
     };
     let s = train(&opts)?;
     eprintln!(
@@ -538,6 +548,31 @@ fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         s.run_dir.display()
     );
     Ok(if s.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+/// `--remote-actors` and `--remote-listen`, checked against the run.
+fn remote_actors(a: &RunArgs, r: &Resolved) -> anyhow::Result<Option<crate::train::RemoteActors>> {
+    if a.remote_actors == 0 {
+        return Ok(None);
+    }
+    anyhow::ensure!(
+        a.remote_actors <= r.config.actors,
+        "invalid value for `--remote-actors`: {}; allowed: 0..={} (the run's actors)",
+        a.remote_actors,
+        r.config.actors
+    );
+    anyhow::ensure!(!a.no_actors, "--remote-actors needs the learner to start the bridge: drop --no-actors");
+    let ok = a
+        .remote_listen
+        .strip_prefix("tcp/")
+        .and_then(|x| x.rsplit_once(':'))
+        .is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok());
+    anyhow::ensure!(ok, "invalid value for `--remote-listen`: {:?}; allowed: tcp/<address>:<port>", a.remote_listen);
+    Ok(Some(crate::train::RemoteActors {
+        count: a.remote_actors,
+        listen: a.remote_listen.clone(),
+        next_index: Vec::new(),
+    }))
 }
 
 /// The resolved config as an aligned two-column table.

@@ -28,6 +28,7 @@ use crate::metrics::{MetricsRow, RejectionRow, RunFiles};
 use crate::ppo::{Batch, Ppo, PpoConfig, UpdateStats};
 use crate::resume::{self, LearnerState};
 use actors::Actors;
+pub use actors::RemoteActors;
 use assemble::{Assembled, batch_digest};
 pub use assemble::{end_of, explained_variance};
 pub use error::TrainError;
@@ -56,6 +57,8 @@ pub struct TrainOptions {
     pub checkpoint_every: u64,
     /// Continue from this checkpoint of the run folder (`runs_dir/run_id`).
     pub resume: Option<LearnerState>,
+    /// The last actors by id are remote: join through a bridge this learner starts.
+    pub remote: Option<RemoteActors>,
 }
 
 /// What a finished run reports.
@@ -180,6 +183,10 @@ impl<'a> Learner<'a> {
         let shape = PolicyShape { obs_dim: r.obs_dim, act_dim: r.act_dim };
         let mut ppo = Ppo::new(ppo_config(r));
         let ports = Ports::open(&opts.run_id, r, shape.flat_len())?;
+        let remote = opts.remote.as_ref().map(|x| RemoteActors {
+            next_index: opts.resume.as_ref().map_or_else(Vec::new, |s| s.next_index.clone()),
+            ..x.clone()
+        });
         let actors = match &opts.actor_bin {
             Some(bin) => Some(Actors::spawn(
                 bin,
@@ -188,6 +195,7 @@ impl<'a> Learner<'a> {
                 cfg.actors,
                 opts.max_restarts,
                 opts.resume.as_ref().map_or(0, |s| s.update),
+                remote.as_ref(),
             )?),
             None => None,
         };

@@ -227,6 +227,7 @@ pub fn benchmarks_md(r: &Value, comparisons: &[Value]) -> String {
     }
 
     s += &e2e_section(r);
+    s += &remote_section(r);
     s += &format!("\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}.\n", full_run(r));
     s += "\nWhere the learner's time goes and what was done about it: [learner-profile.md](learner-profile.md).\n";
     s += &comparisons_section(comparisons);
@@ -349,6 +350,31 @@ fn e2e_section(r: &Value) -> String {
             ms(&c["publish"]["median"])
         );
     }
+    s
+}
+
+/// The remote-actor table of [`benchmarks_md`] (results from before the stage existed have none).
+fn remote_section(r: &Value) -> String {
+    let x = &r["remote"];
+    if x.is_null() {
+        return String::new();
+    }
+    let mut s = format!("\n## Remote actors\n\n{}.\n\n", x["what"].as_str().unwrap_or(""));
+    s += "| δt (ms) | local actors | remote actors | physics steps/s | link bytes per transition |\n|---|---|---|---|---|\n";
+    for row in x["rows"].as_array().into_iter().flatten() {
+        s += &format!(
+            "| {} | {} | {} | {} | {} |\n",
+            row["cycle_time_ms"],
+            row["local_actors"],
+            row["remote_actors"],
+            spread(&row["physics_steps_per_s"]),
+            spread(&row["link_bytes_per_transition"])
+        );
+    }
+    s += &format!(
+        "\nWeights from the learner's publish to a remote actor (bridge, zenoh, link): {} ms.\n",
+        spread(&x["weights_latency_to_remote_ms"])
+    );
     s
 }
 

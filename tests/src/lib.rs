@@ -4,7 +4,9 @@
 pub mod bench_compare;
 pub mod bench_report;
 pub mod calibrate;
+pub mod hosts;
 pub mod python;
+pub mod remote_bench;
 pub mod structure;
 pub mod transport;
 

@@ -171,7 +171,7 @@ fn a_killed_actor_is_restarted_and_no_batch_is_short_or_stale() {
 }
 
 /// metrics.csv without the columns that measure time.
-fn learning_columns(s: &Scratch) -> Vec<Vec<String>> {
+pub(crate) fn learning_columns(s: &Scratch) -> Vec<Vec<String>> {
     let m = Csv::read(&s.run_dir().join("metrics.csv"));
     let timed = |h: &str| h == "wall_s" || h == "charts/SPS" || h.starts_with("time/");
     let keep: Vec<usize> = (0..m.header.len()).filter(|&i| !timed(&m.header[i])).collect();

@@ -1,5 +1,6 @@
 //! Cross-process tests: the real `learner` and `actor` binaries over real iceoryx2.
 mod e2e;
+mod hosts;
 mod learning;
 mod protocol;
 mod slurm;

@@ -1,5 +1,6 @@
 //! The actor processes a learner launches itself (`--actor-bin`): spawned with their log
-//! files, restarted with a back-off when one dies, stopped at the end of the run.
+//! files, restarted with a back-off when one dies, stopped at the end of the run; with
+//! remote actors, the bridge process (`actor bridge`) is one more such child.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -19,7 +20,28 @@ pub(super) struct Actors {
     max_restarts: u64,
 }
 
+/// Where the remote actors join: the bridge the learner starts for them.
+#[derive(Debug, Clone)]
+pub struct RemoteActors {
+    /// How many of the run's actors are remote: the last ones by id.
+    pub count: usize,
+    /// zenoh endpoint the bridge listens on, `tcp/<address>:<port>`.
+    pub listen: String,
+    /// On a resume: the transition index the learner expects next from each actor (a
+    /// remote actor replays only when replaying gets it there).
+    pub next_index: Vec<u64>,
+}
+
+/// What a child process is.
+enum Role {
+    /// Local actor `i`.
+    Actor(usize),
+    /// The bridge for the actors from this id on, listening at the endpoint.
+    Bridge { first_remote: usize, listen: String, next_index: String },
+}
+
 struct Slot {
+    role: Role,
     child: Option<Child>,
     log: PathBuf,
     /// Consecutive failures, for the back-off.
@@ -28,7 +50,8 @@ struct Slot {
 }
 
 impl Actors {
-    /// Starts `n` actors, each logging to `run_dir/actor-<i>.log`; `replay_until` as for
+    /// Starts `n` actors, each logging to `run_dir/actor-<i>.log`, the last `remote.count`
+    /// of them through a bridge (`run_dir/bridge.log`) instead; `replay_until` as for
     /// [`Self::start`].
     pub(super) fn spawn(
         bin: &Path,
@@ -37,6 +60,7 @@ impl Actors {
         n: usize,
         max_restarts: u64,
         replay_until: u64,
+        remote: Option<&RemoteActors>,
     ) -> Result<Actors, TrainError> {
         let mut a = Actors {
             bin: bin.to_owned(),
@@ -46,10 +70,18 @@ impl Actors {
             restarts: 0,
             max_restarts,
         };
-        for i in 0..n {
+        let local = n - remote.map_or(0, |r| r.count.min(n));
+        for i in 0..local {
             let log = run_dir.join(format!("actor-{i}.log"));
-            a.slots.push(Slot { child: None, log, failures: 0, restart_at: None });
+            a.slots.push(Slot { role: Role::Actor(i), child: None, log, failures: 0, restart_at: None });
             a.start(i, replay_until)?;
+        }
+        if let Some(r) = remote.filter(|_| local < n) {
+            let log = run_dir.join("bridge.log");
+            let next_index = r.next_index.iter().map(u64::to_string).collect::<Vec<_>>().join(",");
+            let role = Role::Bridge { first_remote: local, listen: r.listen.clone(), next_index };
+            a.slots.push(Slot { role, child: None, log, failures: 0, restart_at: None });
+            a.start(local, replay_until)?;
         }
         Ok(a)
     }
@@ -63,14 +95,26 @@ impl Actors {
             .open(&slot.log)
             .map_err(|source| TrainError::Io { what: "open", path: slot.log.clone(), source })?;
         let err = log.try_clone().map_err(|source| TrainError::Io { what: "open", path: slot.log.clone(), source })?;
-        let child = Command::new(&self.bin)
-            .arg("run")
-            .arg("--run-dir")
-            .arg(&self.run_dir)
-            .arg("--run-id")
-            .arg(&self.run_id)
-            .arg("--actor-id")
-            .arg(i.to_string())
+        let mut c = Command::new(&self.bin);
+        match &slot.role {
+            Role::Actor(id) => c
+                .arg("run")
+                .arg("--run-dir")
+                .arg(&self.run_dir)
+                .arg("--run-id")
+                .arg(&self.run_id)
+                .arg("--actor-id")
+                .arg(id.to_string()),
+            Role::Bridge { first_remote, listen, next_index } => {
+                c.arg("bridge").arg("--run-dir").arg(&self.run_dir).arg("--run-id").arg(&self.run_id);
+                c.arg("--listen").arg(listen).arg("--first-remote").arg(first_remote.to_string());
+                if !next_index.is_empty() {
+                    c.arg(format!("--resume-next-index={next_index}"));
+                }
+                &mut c
+            }
+        };
+        let child = c
             .arg("--replay-until")
             .arg(replay_until.to_string())
             .arg("--exit-with-parent")
@@ -97,7 +141,11 @@ impl Actors {
                 let backoff =
                     Duration::from_millis(200u64 << slot.failures.min(5).saturating_sub(1)).min(Duration::from_secs(5));
                 slot.restart_at = Some(Instant::now() + backoff);
-                tracing::warn!(target: "learner::train", "actor {i} exited ({status}); restarting in {backoff:?}");
+                let who = match slot.role {
+                    Role::Actor(id) => format!("actor {id}"),
+                    Role::Bridge { .. } => "the remote actors' bridge".to_owned(),
+                };
+                tracing::warn!(target: "learner::train", "{who} exited ({status}); restarting in {backoff:?}");
                 if self.restarts >= self.max_restarts {
                     return Err(TrainError::ActorExited {
                         actor: i,
@@ -117,7 +165,11 @@ impl Actors {
 
     /// An actor delivered a share: its back-off starts over.
     pub(super) fn delivered(&mut self, i: usize) {
-        if let Some(s) = self.slots.get_mut(i) {
+        let serves = |r: &Role| match *r {
+            Role::Actor(id) => id == i,
+            Role::Bridge { first_remote, .. } => i >= first_remote,
+        };
+        if let Some(s) = self.slots.iter_mut().find(|s| serves(&s.role)) {
             s.failures = 0;
         }
     }

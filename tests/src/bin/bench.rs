@@ -1,5 +1,5 @@
 //! `dtppo-bench`: measures every stage (environment, inference, rollout transport,
-//! learner update, weight broadcast, end to end) and writes `bench/results.json` (with the
+//! learner update, weight broadcast, end to end, remote actors over a veth link) and writes `bench/results.json` (with the
 //! commit, CPU model, cores and load average it ran on), then renders `docs/benchmarks.md`
 //! and the generated blocks of `README.md` and `docs/learner-profile.md` from it
 //! (`tests/src/bench_report.rs`). Each figure is a median over repetitions with min and max;
@@ -21,7 +21,7 @@ use common::atomic::write_bytes_atomic;
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape};
 use common::wire::{EventService, Ipc, Transition};
 use dtppo_tests::transport::{self, BenchHeader};
-use dtppo_tests::{bench_compare, bench_report, calibrate};
+use dtppo_tests::{bench_compare, bench_report, calibrate, remote_bench};
 use iceoryx2::prelude::*;
 use serde_json::{Value, json};
 
@@ -467,7 +467,8 @@ fn render(root: &Path, results: &Value) -> Result<(), String> {
 }
 
 /// The stages `--stage` may name.
-const STAGES: [&str; 8] = ["calibration", "env", "inference", "transport", "learner", "kernel", "broadcast", "e2e"];
+const STAGES: [&str; 9] =
+    ["calibration", "env", "inference", "transport", "learner", "kernel", "broadcast", "e2e", "remote"];
 
 /// The stages an old-against-new comparison runs (calibration measures the machine, not a build).
 const COMPARED: [&str; 7] = ["env", "inference", "transport", "learner", "kernel", "broadcast", "e2e"];
@@ -515,16 +516,26 @@ struct Flags {
     /// Child role: the subscriber's id.
     #[arg(long, hide = true, default_value_t = 0)]
     id: usize,
+    /// Child role remote-weights: the bridge's endpoint.
+    #[arg(long, hide = true)]
+    connect: Option<String>,
+    /// Child role weights-pub: the run folder.
+    #[arg(long, hide = true)]
+    run_dir: Option<PathBuf>,
 }
 
 /// Runs child role `role` of [`Flags`].
 fn child_role(role: &str, flags: &Flags) {
     let tag = flags.tag.as_deref().expect("--tag");
+    if role == "remote-weights" {
+        return remote_bench::remote_weights(tag, flags.connect.as_deref().expect("--connect"));
+    }
     let reps = flags.reps.expect("--reps");
     let len = flags.len.expect("--len");
     match role {
         "transport-pub" => transport_publisher(tag, len, reps),
         "weights-sub" => weights_subscriber(tag, flags.id, reps, len),
+        "weights-pub" => remote_bench::weights_publisher(tag, flags.run_dir.as_deref().expect("--run-dir"), reps),
         other => panic!("unknown role {other}"),
     }
 }
@@ -574,6 +585,7 @@ impl Pass {
                 "learner" => stage_binary(&self.bin_dir.join("learner_bench"), self.stage_args()),
                 "kernel" => stage_binary(&self.bin_dir.join("kernel_bench"), self.stage_args()),
                 "broadcast" => bench_broadcast(&self.self_exe, self.reps),
+                "remote" => remote_bench::bench_remote(&self.self_exe, &self.bin_dir, &self.root, self.quick),
                 _ => bench_e2e(&self.bin_dir, &self.root, self.quick),
             };
             out.insert(name.clone(), v);
@@ -651,6 +663,8 @@ impl Pass {
         let broadcast = bench_broadcast(&self.self_exe, self.reps);
         eprintln!("bench: end to end");
         let e2e = bench_e2e(bin_dir, root, quick);
+        eprintln!("bench: remote actors over a veth link");
+        let remote = remote_bench::bench_remote(&self.self_exe, bin_dir, root, quick);
         let full_run = if full {
             eprintln!("bench: full 10 M-step run");
             full_run(bin_dir, root)
@@ -673,6 +687,7 @@ impl Pass {
             "kernel": kernel,
             "broadcast": broadcast,
             "end_to_end": e2e,
+            "remote": remote,
             "full_run": full_run,
         })
     }
