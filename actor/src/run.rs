@@ -333,6 +333,9 @@ pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     run_with(args, &r, environment)
 }
 
+/// An actor's environment behind its action repeat and time limit.
+pub(crate) type Stepper = Repeated<Box<dyn crate::env::Env>>;
+
 /// The environment stepper and policy sampler of actor `actor_id` of run `r` over
 /// `environment`, seeded as every actor of that id is (local, remote or Python), with zero
 /// weights until the first arrive; and the seed.
@@ -340,7 +343,7 @@ pub(crate) fn actor_parts(
     actor_id: usize,
     r: &Resolved,
     environment: Box<dyn crate::env::Env>,
-) -> Result<(Repeated<Box<dyn crate::env::Env>>, Sampler, u64), ActorError> {
+) -> Result<(Stepper, Sampler, u64), ActorError> {
     let cfg = &r.config;
     if actor_id >= cfg.actors {
         return Err(ActorError::ActorId { actor_id, actors: cfg.actors });
@@ -509,7 +512,7 @@ pub(crate) struct Actor<'a> {
     pub(crate) share: usize,
     /// This actor's [`incarnation_id`] (a remote actor takes a new one each time it joins).
     pub(crate) incarnation: u64,
-    pub(crate) stepper: Repeated<Box<dyn crate::env::Env>>,
+    pub(crate) stepper: Stepper,
     pub(crate) sampler: Sampler,
     sent_log: SentLog,
     pub(crate) stats: SendStats,
@@ -526,7 +529,7 @@ impl<'a> Actor<'a> {
     pub(crate) fn new(
         args: &'a ActorArgs,
         r: &'a Resolved,
-        stepper: Repeated<Box<dyn crate::env::Env>>,
+        stepper: Stepper,
         sampler: Sampler,
     ) -> Result<Actor<'a>, ActorError> {
         let incarnation = incarnation_id();
