@@ -64,8 +64,11 @@ impl Link {
         let answer = match replies.recv() {
             Ok(reply) => match reply.result() {
                 Ok(sample) => Answer::Bytes(sample.payload().to_bytes().into_owned()),
+                // The bridge refuses with an ordinary reply (`Ack::Refused`); an error reply
+                // is zenoh's own ("Timeout" when the link is down): nobody answered.
                 Err(e) => {
-                    return Err(RemoteError::Refused(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()));
+                    tracing::debug!("no answer on {key}: {}", String::from_utf8_lossy(&e.payload().to_bytes()));
+                    Answer::Nothing
                 }
             },
             Err(_) => Answer::Nothing,

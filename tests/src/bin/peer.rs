@@ -30,11 +30,9 @@ fn ask(z: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<Vec<u8>> {
     let start = Instant::now();
     while start.elapsed() < Duration::from_secs(30) {
         let replies = z.get(key).payload(payload.clone()).timeout(Duration::from_secs(2)).wait().ok()?;
-        if let Ok(reply) = replies.recv() {
-            return Some(match reply.result() {
-                Ok(s) => s.payload().to_bytes().into_owned(),
-                Err(e) => e.payload().to_bytes().into_owned(),
-            });
+        // An error reply is zenoh's own (a timeout): ask again.
+        if let Ok(Ok(s)) = replies.recv().map(|r| r.into_result()) {
+            return Some(s.payload().to_bytes().into_owned());
         }
         std::thread::sleep(Duration::from_millis(200));
     }
