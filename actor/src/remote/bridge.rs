@@ -75,7 +75,7 @@ struct Ports {
 }
 
 fn ipc(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> RemoteError {
-    move |e| RemoteError::Actor(ActorError::Ipc { what, message: format!("{e:?}") })
+    move |e| RemoteError::Actor(ActorError::Ipc(common::wire::ipc_error(what)(e)))
 }
 
 impl Ports {

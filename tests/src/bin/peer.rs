@@ -53,16 +53,22 @@ fn refused(what: &str, answer: Option<Vec<u8>>) -> bool {
     }
 }
 
+/// A stranger to a run: every attempt must be refused by the bridge.
+#[derive(clap::Parser)]
+struct Args {
+    /// The bridge's endpoint, `tcp/<host>:<port>`.
+    #[arg(long)]
+    connect: String,
+    /// The run id the bridge serves.
+    #[arg(long)]
+    run_id: String,
+    /// A remote actor id of the run.
+    #[arg(long)]
+    actor_id: u32,
+}
+
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().collect();
-    let (Some(endpoint), Some(run_id), Some(remote)) = (
-        dtppo_tests::arg(&args, "--connect"),
-        dtppo_tests::arg(&args, "--run-id"),
-        dtppo_tests::arg(&args, "--actor-id").and_then(|a| a.parse::<u32>().ok()),
-    ) else {
-        eprintln!("usage: dtppo-peer --connect tcp/<host>:<port> --run-id <id> --actor-id <remote id>");
-        return ExitCode::from(2);
-    };
+    let Args { connect: endpoint, run_id, actor_id: remote } = <Args as clap::Parser>::parse();
     // Not zenoh at all: bytes straight at the bridge's port.
     let addr = endpoint.trim_start_matches("tcp/");
     match addr.parse().map(|a| std::net::TcpStream::connect_timeout(&a, Duration::from_secs(5))) {
