@@ -399,17 +399,54 @@ pub fn run_with(
     }
 }
 
-/// The actor's iceoryx2 ports and the services behind them. The fields drop in declaration
-/// order (the weights listener first, the node last), as `run`'s locals did when it opened
-/// them itself.
+/// The iceoryx2 ports that put shares into a run and take its weights out, and the services
+/// behind them: an actor's, and the remote-actor bridge's (which forwards remote actors'
+/// shares). The fields drop in declaration order, the node last.
+pub(crate) struct SharePorts {
+    pub(crate) weights_sub: Subscriber<Ipc, [f32], WeightsHeader>,
+    _weights: wire::WeightsService,
+    pub(crate) rollout_ready: Notifier<Ipc>,
+    pub(crate) publisher: Publisher<Ipc, [Transition], RolloutHeader>,
+    _rollout: wire::RolloutService,
+    pub(crate) node: Node<Ipc>,
+}
+
+impl SharePorts {
+    /// Opens run `run_id`'s rollout and weights services (sized for `actors`) as node
+    /// `node_name`, a rollout publisher for shares of up to `max_share` transitions, the
+    /// rollout notifier and a weights subscriber.
+    pub(crate) fn open(
+        run_id: &str,
+        node_name: &str,
+        actors: usize,
+        max_share: usize,
+    ) -> Result<SharePorts, ActorError> {
+        let names = ServiceNames::new(run_id);
+        let cap = Capacity { actors };
+        let node = wire::node(run_id, node_name)?;
+        let rollout = wire::rollout_service(&node, &names, cap)?;
+        let publisher = rollout
+            .publisher_builder()
+            .initial_max_slice_len(max_share)
+            .max_loaned_samples(1)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .create()
+            .map_err(|e| ipc("rollout publisher")(&e))?;
+        let rollout_ready = wire::event_service(&node, &names.rollout_ready, cap)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("rollout notifier")(&e))?;
+        let weights = wire::weights_service(&node, &names, cap)?;
+        let weights_sub = weights.subscriber_builder().create().map_err(|e| ipc("weights subscriber")(&e))?;
+        Ok(SharePorts { weights_sub, _weights: weights, rollout_ready, publisher, _rollout: rollout, node })
+    }
+}
+
+/// The actor's ports: the shared ones and a listener for the learner's weights events. The
+/// listener drops first, as `run`'s locals did when it opened them itself.
 struct Ports {
     weights_ready: Listener<Ipc>,
-    weights_sub: Subscriber<Ipc, [f32], WeightsHeader>,
-    _weights: wire::WeightsService,
-    rollout_ready: Notifier<Ipc>,
-    publisher: Publisher<Ipc, [Transition], RolloutHeader>,
-    _rollout: wire::RolloutService,
-    node: Node<Ipc>,
+    io: SharePorts,
 }
 
 /// How the wait for new weights ended.
@@ -427,28 +464,13 @@ enum Awaited {
 impl Ports {
     /// Opens the run's rollout and weights services and this actor's ports on them.
     fn open(args: &ActorArgs, actors: usize, share: usize) -> Result<Ports, ActorError> {
-        let names = ServiceNames::new(&args.run_id);
-        let cap = Capacity { actors };
-        let node = wire::node(&args.run_id, &format!("dtppo-actor-{}", args.actor_id))?;
-        let rollout = wire::rollout_service(&node, &names, cap)?;
-        let publisher = rollout
-            .publisher_builder()
-            .initial_max_slice_len(share)
-            .max_loaned_samples(1)
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .create()
-            .map_err(|e| ipc("rollout publisher")(&e))?;
-        let rollout_ready = wire::event_service(&node, &names.rollout_ready, cap)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| ipc("rollout notifier")(&e))?;
-        let weights = wire::weights_service(&node, &names, cap)?;
-        let weights_sub = weights.subscriber_builder().create().map_err(|e| ipc("weights subscriber")(&e))?;
-        let weights_ready = wire::event_service(&node, &names.weights_ready, cap)?
-            .listener_builder()
-            .create()
-            .map_err(|e| ipc("weights listener")(&e))?;
-        Ok(Ports { weights_ready, weights_sub, _weights: weights, rollout_ready, publisher, _rollout: rollout, node })
+        let io = SharePorts::open(&args.run_id, &format!("dtppo-actor-{}", args.actor_id), actors, share)?;
+        let weights_ready =
+            wire::event_service(&io.node, &ServiceNames::new(&args.run_id).weights_ready, Capacity { actors })?
+                .listener_builder()
+                .create()
+                .map_err(|e| ipc("weights listener")(&e))?;
+        Ok(Ports { weights_ready, io })
     }
 
     /// Waits for weights newer than `version` (the ones the last share used) and puts them
@@ -465,7 +487,7 @@ impl Ports {
         let waited = Instant::now();
         loop {
             let mut newest = None;
-            while let Some(sample) = self.weights_sub.receive().map_err(|e| ipc("weights receive")(&e))? {
+            while let Some(sample) = self.io.weights_sub.receive().map_err(|e| ipc("weights receive")(&e))? {
                 let h = *sample.user_header();
                 if let Some(diff) = attach_mismatch(&h, r) {
                     return Err(ActorError::Mismatch(diff));
@@ -487,7 +509,7 @@ impl Ports {
             if let Some(v) = newest {
                 return Ok(Awaited::Newer(v));
             }
-            if self.node.wait(Duration::ZERO).is_err() {
+            if self.io.node.wait(Duration::ZERO).is_err() {
                 return Ok(Awaited::Interrupted);
             }
             if args.exit_with_parent && std::os::unix::process::parent_id() != parent {
@@ -604,21 +626,21 @@ impl<'a> Actor<'a> {
     /// it in the sent log, sends it and tells the learner.
     fn send_share(&mut self, ports: &Ports) -> Result<(), ActorError> {
         let share = self.share;
-        let mut sample = ports.publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
+        let mut sample = ports.io.publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
         let mut header = self.fill(sample.payload_mut().iter_mut())?;
         *sample.user_header_mut() = header;
         // SAFETY: `fill` above wrote every element of the slice.
         let sample = unsafe { sample.assume_init() };
         let copy = self.malformed_copy.take().map(|m| (m, sample.payload().to_vec()));
         let delivered = sample.send().map_err(|e| ipc("rollout send")(&e))?;
-        ports.rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
+        ports.io.rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
         if let Some((m, payload)) = copy {
-            let mut bad = ports.publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
+            let mut bad = ports.io.publisher.loan_slice_uninit(share).map_err(|e| ipc("rollout loan")(&e))?;
             m.apply(&mut header);
             *bad.user_header_mut() = header;
             let bad = bad.write_from_slice(&payload);
             bad.send().map_err(|e| ipc("rollout send")(&e))?;
-            ports.rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
+            ports.io.rollout_ready.notify().map_err(|e| ipc("rollout notify")(&e))?;
             tracing::info!(actor = self.args.actor_id, kind = ?m, "sent a malformed copy of the share");
         }
         self.stats.shares += 1;

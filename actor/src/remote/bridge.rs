@@ -10,19 +10,13 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use common::config::Resolved;
-use common::wire::{
-    self, Capacity, Ipc, RolloutHeader, ServiceNames, Transition, WEIGHTS_FLAG_STOP, WIRE_VERSION, WeightsHeader,
-};
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::{BackpressureStrategy, Node};
+use common::wire::{WEIGHTS_FLAG_STOP, WIRE_VERSION, WeightsHeader};
 use zenoh::Wait;
 use zenoh::query::Query;
 
 use super::codec::{self, Ack, Join, Joined, ShareView, WeightsQuery};
 use super::{Keys, RemoteError, WEIGHTS_HOLD, zenoh_err};
-use crate::run::{ActorError, incarnation_id, load_run_config};
+use crate::run::{ActorError, SharePorts, incarnation_id, load_run_config};
 
 /// Where the bridge serves and for whom.
 #[derive(Debug, Clone)]
@@ -63,43 +57,8 @@ struct Held {
     until: Instant,
 }
 
-/// The bridge's iceoryx2 ports: a rollout publisher and notifier like an actor's, a weights
-/// subscriber. Fields drop in order, the node last.
-struct Ports {
-    weights_sub: Subscriber<Ipc, [f32], WeightsHeader>,
-    _weights: wire::WeightsService,
-    rollout_ready: Notifier<Ipc>,
-    publisher: Publisher<Ipc, [Transition], RolloutHeader>,
-    _rollout: wire::RolloutService,
-    node: Node<Ipc>,
-}
-
 fn ipc(what: &'static str) -> impl FnOnce(&dyn std::fmt::Debug) -> RemoteError {
     move |e| RemoteError::Actor(ActorError::Ipc(common::wire::ipc_error(what)(e)))
-}
-
-impl Ports {
-    fn open(run_id: &str, r: &Resolved, max_share: usize) -> Result<Ports, RemoteError> {
-        let names = ServiceNames::new(run_id);
-        let cap = Capacity { actors: r.config.actors };
-        let node = wire::node(run_id, "dtppo-bridge").map_err(ActorError::from)?;
-        let rollout = wire::rollout_service(&node, &names, cap).map_err(ActorError::from)?;
-        let publisher = rollout
-            .publisher_builder()
-            .initial_max_slice_len(max_share)
-            .max_loaned_samples(1)
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .create()
-            .map_err(|e| ipc("rollout publisher")(&e))?;
-        let rollout_ready = wire::event_service(&node, &names.rollout_ready, cap)
-            .map_err(ActorError::from)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| ipc("rollout notifier")(&e))?;
-        let weights = wire::weights_service(&node, &names, cap).map_err(ActorError::from)?;
-        let weights_sub = weights.subscriber_builder().create().map_err(|e| ipc("weights subscriber")(&e))?;
-        Ok(Ports { weights_sub, _weights: weights, rollout_ready, publisher, _rollout: rollout, node })
-    }
 }
 
 /// Which query a zenoh callback handed over.
@@ -139,7 +98,7 @@ pub fn run(args: &BridgeArgs) -> Result<(), RemoteError> {
         )));
     }
     let max_share = (args.first_remote..r.config.actors).map(|i| r.share(i)).max().unwrap_or(0);
-    let ports = Ports::open(&args.run_id, &r, max_share)?;
+    let ports = SharePorts::open(&args.run_id, "dtppo-bridge", r.config.actors, max_share)?;
     let z = zenoh::open(super::config(&[&args.listen], &[])?).wait().map_err(zenoh_err("open"))?;
     let (tx, rx) = std::sync::mpsc::channel::<(Kind, Query)>();
     let all = Keys::new("*");
@@ -226,7 +185,7 @@ fn reply(q: &Query, bytes: Vec<u8>) {
 
 impl Bridge {
     /// Answers one query; refusals are logged and answered, never fatal.
-    fn answer(&mut self, kind: Kind, q: Query, ports: &Ports) {
+    fn answer(&mut self, kind: Kind, q: Query, ports: &SharePorts) {
         let key = q.key_expr().as_str().to_owned();
         let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
         let run = Keys::run_of(&key).unwrap_or("");
@@ -318,7 +277,7 @@ impl Bridge {
     }
 
     /// A share: checked, then written into a loaned sample and sent like a local actor's.
-    fn rollout(&mut self, payload: &[u8], ports: &Ports) -> Result<Ack, String> {
+    fn rollout(&mut self, payload: &[u8], ports: &SharePorts) -> Result<Ack, String> {
         let v = ShareView::decode(payload).map_err(|e| format!("not a share: {e}"))?;
         let h = v.header;
         let (session, hash) = (self.session, self.r.config_hash);
@@ -357,7 +316,7 @@ impl Bridge {
     }
 
     /// Takes the learner's newest weights and answers the held queries they satisfy.
-    fn take_weights(&mut self, ports: &Ports) -> Result<(), RemoteError> {
+    fn take_weights(&mut self, ports: &SharePorts) -> Result<(), RemoteError> {
         let mut got = false;
         while let Some(sample) = ports.weights_sub.receive().map_err(|e| ipc("weights receive")(&e))? {
             let h = *sample.user_header();
