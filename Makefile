@@ -67,7 +67,9 @@ test:
 
 ## Measure every stage and end to end; writes bench/results.json, docs/benchmarks.md and the
 ## generated speed blocks of README.md and docs/learner-profile.md. BENCH_ARGS=--quick for a
-## short pass (no 10 M-step run); BENCH_ARGS=--render-only regenerates the documents only.
+## short pass (no 10 M-step run); BENCH_ARGS=--render-only regenerates the documents only;
+## BENCH_ARGS="--stage NAME --merge" re-measures one stage into bench/results.json (the page says
+## which commit, CPU and load that stage comes from).
 ## BASELINE=<commit or folder>: old against new instead: that build's stages and this one's run
 ## alternately (BENCH_ARGS="--pairs N --quick --stage NAME" narrow it), the speed ratio of every
 ## stage goes to bench/compare/<old>-<new>.json and docs/benchmarks.md.

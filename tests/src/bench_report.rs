@@ -201,6 +201,9 @@ pub fn benchmarks_md(r: &Value, comparisons: &[Value]) -> String {
           edit. A test (`bench_report::tests`) regenerates this page from the committed results file and \
           fails when the two differ.\n\n";
     s += &provenance(r);
+    for (stage, v) in r.as_object().into_iter().flatten() {
+        s += &measured_apart(stage, v);
+    }
     s += "\n\nEach figure: median (min–max) over repetitions.\n\n";
 
     s += &calibration_section(r);
@@ -351,6 +354,24 @@ fn e2e_section(r: &Value) -> String {
         );
     }
     s
+}
+
+/// For stage `stage` measured apart from the rest of the page (`dtppo-bench --stage NAME
+/// --merge`): a line saying which commit, CPU and load it was measured at; otherwise nothing.
+fn measured_apart(stage: &str, x: &Value) -> String {
+    let m = &x["measured"];
+    if m.is_null() {
+        return String::new();
+    }
+    format!(
+        "\n\nThe `{stage}` figures were measured apart from the rest: commit `{}`{} · {} · {} cores · load average {} at the start{}.",
+        m["git_hash"].as_str().map_or("unknown", |h| &h[..h.len().min(12)]),
+        if m["git_dirty"].as_bool() == Some(true) { " (dirty)" } else { "" },
+        m["cpu_model"].as_str().unwrap_or("unknown CPU"),
+        m["cores"],
+        m["load_average_start"].as_f64().map_or("unknown".into(), |l| format!("{l:.2}")),
+        if m["quick"].as_bool() == Some(true) { " · quick pass" } else { "" }
+    )
 }
 
 /// The remote-actor table of [`benchmarks_md`] (results from before the stage existed have none).
@@ -566,14 +587,19 @@ mod tests {
         assert!(r["cores"].as_u64().is_some_and(|n| n >= 1), "cores {}", r["cores"]);
         // The results come from this history, not from another branch's code (checked where
         // git and the history are there; a source tarball has neither).
-        let git = std::process::Command::new("git")
-            .current_dir(root())
-            .args(["merge-base", "--is-ancestor", commit, "HEAD"])
-            .status();
-        if let Ok(status) = git
-            && root().join(".git").exists()
-        {
-            assert!(status.success(), "bench/results.json was made at {commit}, which is not an ancestor of HEAD");
+        // A stage merged in later (`--stage NAME --merge`) carries its own commit.
+        let apart = r.as_object().into_iter().flatten().filter_map(|(k, v)| Some((k, v["measured"].as_object()?)));
+        let apart: Vec<(&String, &str)> = apart.map(|(k, m)| (k, m["git_hash"].as_str().unwrap_or(""))).collect();
+        for commit in std::iter::once(commit).chain(apart.iter().map(|a| a.1)) {
+            let git = std::process::Command::new("git")
+                .current_dir(root())
+                .args(["merge-base", "--is-ancestor", commit, "HEAD"])
+                .status();
+            if let Ok(status) = git
+                && root().join(".git").exists()
+            {
+                assert!(status.success(), "bench/results.json has figures made at {commit}, not an ancestor of HEAD");
+            }
         }
     }
 

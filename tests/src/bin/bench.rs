@@ -466,6 +466,25 @@ fn render(root: &Path, results: &Value) -> Result<(), String> {
     Ok(())
 }
 
+/// Puts `stages` (keyed by stage name) into the results file at `path` in place of its own
+/// (`e2e` is its `end_to_end`), each stage object carrying `measured` (commit, CPU, load),
+/// and writes the file atomically: the merged results.
+fn merge_stages(path: &Path, stages: serde_json::Map<String, Value>, measured: &Value) -> Result<Value, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let mut results: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    for (name, mut v) in stages {
+        let key = if name == "e2e" { "end_to_end".to_owned() } else { name };
+        let Some(obj) = v.as_object_mut() else {
+            return Err(format!("stage {key} gave no result object: {v}"));
+        };
+        obj.insert("measured".into(), measured.clone());
+        results[key.as_str()] = v;
+    }
+    write_bytes_atomic(path, serde_json::to_string_pretty(&results).expect("json").as_bytes())
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    Ok(results)
+}
+
 /// The stages `--stage` may name.
 const STAGES: [&str; 9] =
     ["calibration", "env", "inference", "transport", "learner", "kernel", "broadcast", "e2e", "remote"];
@@ -490,9 +509,15 @@ struct Flags {
     /// Regenerate the documents from the committed bench/results.json, measuring nothing.
     #[arg(long)]
     render_only: bool,
-    /// Measure only this stage (repeatable); the results are printed, never written.
+    /// Measure only this stage (repeatable); the results are printed, and written only with
+    /// --merge.
     #[arg(long = "stage", value_name = "NAME", value_parser = clap::builder::PossibleValuesParser::new(STAGES))]
     only: Vec<String>,
+    /// With --stage: put the measured stages into the committed bench/results.json in place of
+    /// theirs (each with its own commit, CPU and load, which the page prints beside it) and
+    /// regenerate the documents.
+    #[arg(long, requires = "only")]
+    merge: bool,
     /// Old against new: run this build's stages alternately with those of BASELINE (a
     /// commit, built once under target/baseline/, or a folder holding a build's dtppo-bench)
     /// and write bench/compare/<old>-<new>.json with the speed ratio of every stage.
@@ -572,9 +597,9 @@ impl Pass {
         if self.quick { &["--quick"] } else { &[] }
     }
 
-    /// A partial pass over the stages `only`, for a quick comparison: printed, never written
-    /// over the results.
-    fn partial(&self, only: &[String]) -> ExitCode {
+    /// A partial pass over the stages `only`, for a quick comparison: printed, and merged
+    /// into `merge_into` (the committed results) when given.
+    fn partial(&self, only: &[String], merge_into: Option<&Path>) -> ExitCode {
         let mut out = serde_json::Map::new();
         for name in only {
             let v = match name.as_str() {
@@ -590,11 +615,30 @@ impl Pass {
             };
             out.insert(name.clone(), v);
         }
-        out.insert("git_hash".into(), json!(self.git_hash));
-        out.insert("git_dirty".into(), json!(self.dirty));
-        out.insert("load_average_start".into(), json!(self.load_start));
-        println!("{}", serde_json::to_string_pretty(&Value::Object(out)).expect("json"));
-        ExitCode::SUCCESS
+        let measured = json!({
+            "git_hash": self.git_hash,
+            "git_dirty": self.dirty,
+            "cpu_model": calibrate::cpu_model(),
+            "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+            "load_average_start": self.load_start,
+            "load_average_end": load_average(),
+            "quick": self.quick,
+        });
+        let Some(path) = merge_into else {
+            out.insert("measured".into(), measured);
+            println!("{}", serde_json::to_string_pretty(&Value::Object(out)).expect("json"));
+            return ExitCode::SUCCESS;
+        };
+        match merge_stages(path, out, &measured).and_then(|r| render(&self.root, &r)) {
+            Ok(()) => {
+                println!("merged {} into {} and regenerated the documents", only.join(", "), path.display());
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        }
     }
 
     /// Old against new: the stages `only` (every compared stage when empty) of `baseline`'s
@@ -718,7 +762,7 @@ fn main() -> ExitCode {
         return pass.compare(baseline, flags.pairs.into(), &flags.only);
     }
     if !flags.only.is_empty() {
-        return pass.partial(&flags.only);
+        return pass.partial(&flags.only, flags.merge.then_some(out_json.as_path()));
     }
     let results = pass.measure(full);
     let _ = std::fs::create_dir_all(pass.root.join("bench"));
@@ -735,5 +779,33 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::from(2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merged_stages_replace_only_their_own_and_carry_where_they_were_measured() {
+        let dir = std::env::temp_dir().join(format!("dtppo-bench-merge-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch");
+        let path = dir.join("results.json");
+        let old = json!({"git_hash": "old", "env": {"keep": 1}, "remote": {"stale": true}, "end_to_end": {"x": 1}});
+        std::fs::write(&path, old.to_string()).expect("write");
+        let mut stages = serde_json::Map::new();
+        stages.insert("remote".into(), json!({"rows": []}));
+        stages.insert("e2e".into(), json!({"y": 2}));
+        let measured = json!({"git_hash": "new", "cpu_model": "cpu"});
+        let r = merge_stages(&path, stages, &measured).expect("merges");
+        let back: Value = serde_json::from_str(&std::fs::read_to_string(&path).expect("read")).expect("json");
+        assert_eq!(r, back, "the file holds what was returned");
+        assert_eq!((&back["git_hash"], &back["env"]), (&json!("old"), &json!({"keep": 1})), "the rest is kept");
+        assert_eq!(back["remote"], json!({"rows": [], "measured": measured}), "the stage replaced, not merged");
+        assert_eq!(back["end_to_end"], json!({"y": 2, "measured": measured}), "e2e is end_to_end");
+        let mut bad = serde_json::Map::new();
+        bad.insert("env".into(), json!(null));
+        assert!(merge_stages(&path, bad, &measured).expect_err("no object").contains("stage env"));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
