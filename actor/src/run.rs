@@ -326,9 +326,7 @@ pub fn attach_mismatch(h: &WeightsHeader, r: &Resolved) -> Option<String> {
 pub fn run(args: &ActorArgs) -> Result<ActorExit, ActorError> {
     let r = load_run_config(&args.run_dir)?;
     let cfg = &r.config;
-    if args.actor_id >= cfg.actors {
-        return Err(ActorError::ActorId { actor_id: args.actor_id, actors: cfg.actors });
-    }
+    // The actor id is checked once, by `actor_parts` (in `run_with`).
     let environment = env::make(cfg.task, cfg.physics_dt_ms as f32 / 1000.0, cfg.dynamics)?;
     run_with(args, &r, environment)
 }
@@ -760,6 +758,26 @@ mod tests {
         let weights: Vec<f32> = (0..shape.flat_len()).map(|i| ((i % 7) as f32 - 3.0) * 0.05).collect();
         let policy = FlatPolicy::new(shape, weights).expect("shape fits");
         (stepper, Sampler::new(policy, ChaCha8Rng::seed_from_u64(4)))
+    }
+
+    #[test]
+    fn an_actor_id_beyond_the_configs_actors_is_refused_before_any_port_opens() {
+        let dir = std::env::temp_dir().join(format!("dtppo-actor-id-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch");
+        std::fs::write(dir.join("config.toml"), include_str!("../../configs/reacher.toml")).expect("config");
+        let args = ActorArgs {
+            run_dir: dir.clone(),
+            run_id: format!("t-actor-id-{}", std::process::id()),
+            actor_id: 99,
+            learner_timeout: Duration::from_millis(1),
+            replay_until: 0,
+            exit_with_parent: false,
+            malformed_copy: None,
+        };
+        let e = run(&args).expect_err("actor 99 of a 2-actor run");
+        assert!(matches!(e, ActorError::ActorId { actor_id: 99, actors: 2 }), "{e}");
+        assert!(!dir.join("sent").exists(), "nothing was recorded");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// Under `protocol = "paper"` the share holds the first b transitions and the actor plays
