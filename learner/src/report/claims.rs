@@ -539,7 +539,7 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
         "overall average return, best b per δt − b = 2000, b chosen on other seeds than those it is tested on";
     let Some(f) = fig2 else { return Ok(Verdict::not_run(MEASURE)) };
     let mut numbers = Vec::new();
-    let mut diffs = Vec::new();
+    let mut tests = Vec::new();
     let mut tested_n = Vec::new();
     for dt in f.dts() {
         let at: Vec<&CellRow> = f.cells.iter().filter(|c| c.dt == dt).collect();
@@ -562,6 +562,15 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
             on(best, &tuning).minus(on(def, &tuning)),
         ));
         let test: Vec<u64> = f.seeds_of_all(&[best, def]).into_iter().filter(|s| !tuning.contains(s)).collect();
+        if best.key == def.key {
+            // The b chosen is the default: tuned − default is 0 on every seed, tested or not
+            // (p = 1 in the Holm family).
+            let name =
+                format!("δt {dt}: tuned − default (b chosen on seeds {seeds} is b {default_b}: 0 by construction)");
+            numbers.push(Quantity::est(name, Est::plain(0.0, f64::NAN)));
+            tests.push((Est::plain(0.0, f64::NAN), 1.0));
+            continue;
+        }
         let (name, d, n) = if test.len() >= 3 {
             let d = f.paired(&best.key, &def.key, &test);
             (
@@ -574,16 +583,16 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
             (format!("δt {dt}: tuned − default, b chosen without the tested seed (seeds {seeds})"), d, tuning.len())
         };
         numbers.push(Quantity::est(name, d));
-        diffs.push(d);
+        tests.push((d, d.p()));
         tested_n.push(n);
     }
-    if diffs.is_empty() {
+    if tests.is_empty() {
         return Ok(Verdict::not_run(MEASURE));
     }
     // Holm over the δt values.
-    let adj = holm(&diffs.iter().map(|d| d.p()).collect::<Vec<_>>());
-    let better = diffs.iter().zip(&adj).filter(|&(d, &p)| d.mean > 0.0 && p < ALPHA).count();
-    let n = diffs.len();
+    let adj = holm(&tests.iter().map(|t| t.1).collect::<Vec<_>>());
+    let better = tests.iter().zip(&adj).filter(|&(t, &p)| t.0.mean > 0.0 && p < ALPHA).count();
+    let n = tests.len();
     numbers.push(Quantity::count("δt where tuned is higher (without peeking; Holm, α 0.05)", better));
     let word = if better * 2 > n {
         Word::Supported
@@ -592,7 +601,7 @@ pub fn claim_fig2(fig2: Option<&Figure>, default_b: usize) -> Result<Verdict, Re
     } else {
         Word::Undecided
     };
-    Ok(Verdict { word, measure: MEASURE, numbers, seeds: tested_n.into_iter().min().unwrap_or(0) })
+    Ok(Verdict { word, measure: MEASURE, numbers, seeds: tested_n.into_iter().min().unwrap_or_else(|| f.min_seeds()) })
 }
 
 /// Seeds as `a–b` when consecutive, else listed.

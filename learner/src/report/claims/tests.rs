@@ -248,6 +248,24 @@ fn fig2_chooses_b_on_the_tuning_seeds_and_tests_it_on_the_others() {
 }
 
 #[test]
+fn fig2_where_the_default_b_is_chosen_the_difference_is_zero_and_not_a_gain() {
+    // b 2000 is best on seeds 1–3; its extra seeds would let leave-one-out pick b 500 for a
+    // held-out seed, but the b chosen on the tuning seeds is the default: 0 on every seed.
+    let mk =
+        |b: usize| CellRow { batch_size: b, key: format!("b{b}"), ..cell(2.0, "default", 0.0, (0.0, 1.0), (0.0, 1.0)) };
+    let mut runs = Vec::new();
+    for (cell, values) in [("b500", &[9.0, 14.0, 9.5][..]), ("b2000", &[10.0, 12.0, 11.0, 30.0])] {
+        runs.extend(values.iter().enumerate().map(|(i, &v)| (cell.to_owned(), i as u64 + 1, v)));
+    }
+    let f = Figure { cells: vec![mk(500), mk(2000)], curves: None, ran: Ran::Unrecorded, runs };
+    let v = claim_fig2(Some(&f), 2000).expect("computes");
+    let q = v.numbers.iter().find(|q| q.name.contains("0 by construction")).expect("the zero row");
+    assert_eq!((q.value.mean, q.show()), (0.0, "0".to_owned()), "{q:?}");
+    assert!(!v.numbers.iter().any(|q| q.name.contains("without the tested seed")), "no leave-one-out row");
+    assert_eq!(v.word, Word::Undecided, "a δt where the default is chosen is no gain");
+}
+
+#[test]
 fn quantities_show_counts_whole_and_other_values_to_a_tenth() {
     let q = |mean: f64, se: f64, name: &str| Quantity::est(name, Est::of_cell(mean, se, 5)).show();
     assert_eq!(q(60.0, f64::NAN, "pairs"), "60");
