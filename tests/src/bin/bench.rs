@@ -597,6 +597,20 @@ impl Pass {
         if self.quick { &["--quick"] } else { &[] }
     }
 
+    /// Where a pass ran: commit, CPU, cores, load at its start and now, and whether it was quick.
+    fn provenance(&self) -> serde_json::Map<String, Value> {
+        let v = json!({
+            "git_hash": self.git_hash,
+            "git_dirty": self.dirty,
+            "cpu_model": calibrate::cpu_model(),
+            "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+            "load_average_start": self.load_start,
+            "load_average_end": load_average(),
+            "quick": self.quick,
+        });
+        v.as_object().cloned().unwrap_or_default()
+    }
+
     /// A partial pass over the stages `only`, for a quick comparison: printed, and merged
     /// into `merge_into` (the committed results) when given.
     fn partial(&self, only: &[String], merge_into: Option<&Path>) -> ExitCode {
@@ -615,15 +629,7 @@ impl Pass {
             };
             out.insert(name.clone(), v);
         }
-        let measured = json!({
-            "git_hash": self.git_hash,
-            "git_dirty": self.dirty,
-            "cpu_model": calibrate::cpu_model(),
-            "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
-            "load_average_start": self.load_start,
-            "load_average_end": load_average(),
-            "quick": self.quick,
-        });
+        let measured = Value::Object(self.provenance());
         let Some(path) = merge_into else {
             out.insert("measured".into(), measured);
             println!("{}", serde_json::to_string_pretty(&Value::Object(out)).expect("json"));
@@ -715,14 +721,8 @@ impl Pass {
         } else {
             json!({"skipped": true})
         };
-        json!({
-            "git_hash": self.git_hash,
-            "git_dirty": self.dirty,
-            "cpu_model": calibrate::cpu_model(),
-            "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
-            "load_average_start": self.load_start,
-            "load_average_end": load_average(),
-            "quick": quick,
+        let mut r = self.provenance();
+        let stages = json!({
             "calibration": calibration,
             "env": env,
             "inference": inference,
@@ -733,7 +733,9 @@ impl Pass {
             "end_to_end": e2e,
             "remote": remote,
             "full_run": full_run,
-        })
+        });
+        r.extend(stages.as_object().cloned().unwrap_or_default());
+        Value::Object(r)
     }
 }
 
