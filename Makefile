@@ -10,7 +10,7 @@ SCHEME  ?= dt-aware
 ARGS    ?=
 BIN     := target/release
 
-.PHONY: build run test bench bench-python fmt check clean clean-shm hparams soak robot robot-demo experiment \
+.PHONY: build run test bench bench-python profile fmt check clean clean-shm hparams soak robot robot-demo experiment \
 	experiment-status experiment-aggregate experiment-pack experiment-unpack slurm-up slurm-down results \
 	reference-check
 
@@ -83,6 +83,11 @@ else
 	$(BIN)/dtppo-bench --baseline $(BASELINE) $(BENCH_ARGS)
 	$(BIN)/dtppo-bench --render-only
 endif
+
+## Flat sampling profiles (perf, cpu-clock) of the learner's update at b 16000 and 2000 and of
+## the physics: bench/profiles/*.txt, read by docs/learner-profile.md.
+profile: build
+	scripts/profile.sh $(BIN)
 
 ## The Python package's steps/s beside Gymnasium's MuJoCo Reacher-v5 and PyBullet's Reacher
 ## (a venv in target/python-bench-venv); writes the table of docs/python.md and bench/python.json.

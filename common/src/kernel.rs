@@ -446,10 +446,10 @@ fn block<const R: usize, const C: usize>(p: &Mm<'_>, i0: usize, j0: usize, w: us
 mod x86 {
     use super::{Mm, product};
 
-    /// 2 rows × 4 chunks (64 columns): 8 zmm accumulators.
+    /// 4 rows × 4 chunks (64 columns): 16 zmm accumulators.
     #[target_feature(enable = "avx512f,avx512bw,avx512cd,avx512dq,avx512vl,avx2,fma")]
     pub(super) unsafe fn matmul_avx512(p: &Mm<'_>, dst: &mut [f32]) {
-        product::<2, 4>(p, dst);
+        product::<4, 4>(p, dst);
     }
 
     /// 2 rows × 2 chunks (32 columns): 8 ymm accumulators.

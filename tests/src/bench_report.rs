@@ -75,9 +75,9 @@ fn e2e_row(r: &Value, dt: f64, actors: u64) -> Option<&Value> {
         .find(|row| row["cycle_time_ms"].as_f64() == Some(dt) && row["actors"].as_u64() == Some(actors))
 }
 
-/// The learner row at batch size `b`, if measured.
+/// The learner row of the δt axis at batch size `b`, if measured.
 fn learner_row(r: &Value, b: u64) -> Option<&Value> {
-    r["learner"].as_array()?.iter().find(|row| row["batch_size"].as_u64() == Some(b))
+    crate::bench_goals::learner_rows(r, "cycle_time").find(|row| row["batch_size"].as_u64() == Some(b))
 }
 
 /// The environment figure for `task` / `actions` under the default (geometry) dynamics, if
@@ -193,8 +193,9 @@ pub fn committed_comparisons(root: &std::path::Path) -> Result<Vec<Value>, Strin
         .collect()
 }
 
-/// `docs/benchmarks.md`: the results `r` and the committed `comparisons`.
-pub fn benchmarks_md(r: &Value, comparisons: &[Value]) -> String {
+/// `docs/benchmarks.md`: the results `r` and the committed `comparisons` (the study's
+/// core-hours read the specs under `root`).
+pub fn benchmarks_md(root: &std::path::Path, r: &Value, comparisons: &[Value]) -> String {
     let mut s = String::new();
     s += "# Benchmarks\n\n";
     s += "Written by `make bench` (`dtppo-bench`, tests/src/bin/bench.rs) from `bench/results.json`; do not \
@@ -232,6 +233,10 @@ pub fn benchmarks_md(r: &Value, comparisons: &[Value]) -> String {
     s += &e2e_section(r);
     s += &remote_section(r);
     s += &format!("\nFull 10 M-step Reacher run at δt = 16 ms (2 actors): {}.\n", full_run(r));
+    s += &crate::bench_goals::scaling_section(r);
+    s += &crate::bench_goals::memory_section(r);
+    s += &crate::bench_goals::goals_section(r);
+    s += &crate::bench_goals::study_section(root, r, comparisons);
     s += "\nWhere the learner's time goes and what was done about it: [learner-profile.md](learner-profile.md).\n";
     s += &comparisons_section(comparisons);
     s
@@ -301,7 +306,7 @@ fn learner_section(r: &Value) -> String {
     s += "\n## Learner (`learner_bench`: one PPO update, 10 epochs, random on-policy batch)\n\n";
     s += "| δt (ms) | b / m | minibatches | update s | sample-epochs/s | values pass ms | % of peak (all cores) |\n\
           |---|---|---|---|---|---|---|\n";
-    for row in r["learner"].as_array().into_iter().flatten() {
+    for row in crate::bench_goals::learner_rows(r, "cycle_time") {
         let gflops = row["sample_epochs_per_s"].as_f64().map(|x| x * crate::calibrate::flops_per_sample_epoch() / 1e9);
         s += &format!(
             "| {} | {} / {} | {} | {} ({}–{}) | {} | {:.3} | {} |\n",
@@ -458,7 +463,7 @@ pub fn learner_profile_block(r: &Value) -> String {
     let mut s = format!("Measured by `make bench` ({}):\n\n", provenance(r));
     s += "| δt (ms) | b / m | minibatches | update s | sample-epochs/s | `Ppo::values` over the batch, ms |\n\
           |---|---|---|---|---|---|\n";
-    for row in r["learner"].as_array().into_iter().flatten() {
+    for row in crate::bench_goals::learner_rows(r, "cycle_time") {
         s += &format!(
             "| {} | {} / {} | {} | {} | {} | {:.2} |\n",
             row["cycle_time_ms"],
@@ -563,7 +568,7 @@ mod tests {
         let comparisons = committed_comparisons(&root()).expect("bench/compare/ should parse");
         assert_eq!(
             read("docs/benchmarks.md"),
-            benchmarks_md(&r, &comparisons),
+            benchmarks_md(&root(), &r, &comparisons),
             "docs/benchmarks.md is not what bench/results.json gives: rerun `make bench` (or \
              `target/release/dtppo-bench --render-only`), never edit its figures by hand"
         );

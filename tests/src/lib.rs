@@ -2,11 +2,13 @@
 //! killing them on drop, and reading a run folder's CSV files.
 
 pub mod bench_compare;
+pub mod bench_goals;
 pub mod bench_report;
 pub mod calibrate;
 pub mod hosts;
 pub mod python;
 pub mod remote_bench;
+pub mod rss;
 pub mod structure;
 pub mod transport;
 

@@ -21,7 +21,7 @@ use common::atomic::write_bytes_atomic;
 use common::policy::{FlatPolicy, MAX_ACT, PolicyShape};
 use common::wire::{EventService, Ipc, Transition};
 use dtppo_tests::transport::{self, BenchHeader};
-use dtppo_tests::{bench_compare, bench_report, calibrate, remote_bench};
+use dtppo_tests::{bench_compare, bench_goals, bench_report, calibrate, remote_bench, rss};
 use iceoryx2::prelude::*;
 use serde_json::{Value, json};
 
@@ -340,57 +340,97 @@ fn e2e_figures(text: &str) -> Result<E2eFigures, String> {
     Ok(E2eFigures { steps_per_s: p / w, update_s: median(col("time/update_s")?), phases })
 }
 
-/// End to end: physics steps/s of real training runs.
+/// The end-to-end runs: (δt ms, actors, physics steps, quick physics steps). Every δt's batch
+/// is 32 s of physics (16000 steps) under the dt-aware default, so each run is whole updates;
+/// the actor axis at δt 16 and 2, the δt axis at 2 actors.
+const E2E_RUNS: [(f64, usize, u64, u64); 10] = [
+    (16.0, 1, 960_000, 320_000),
+    (16.0, 2, 960_000, 320_000),
+    (16.0, 4, 960_000, 320_000),
+    (2.0, 1, 192_000, 64_000),
+    (2.0, 2, 192_000, 64_000),
+    (2.0, 4, 192_000, 64_000),
+    (4.0, 2, 384_000, 128_000),
+    (8.0, 2, 640_000, 224_000),
+    (32.0, 2, 960_000, 320_000),
+    (64.0, 2, 960_000, 320_000),
+];
+
+/// One end-to-end run's measurement: its figures and the peak resident memory (bytes) of the
+/// learner and of its largest actor, read from outside while it ran.
+struct E2eRun {
+    figures: E2eFigures,
+    learner_rss: Option<u64>,
+    actor_rss: Option<u64>,
+}
+
+/// Runs one end-to-end `learner run` (run id `run_id` under `runs_dir`) and measures it.
+fn e2e_run(
+    bin_dir: &Path,
+    root: &Path,
+    (dt, n, steps): (f64, usize, u64),
+    runs_dir: &Path,
+    run_id: &str,
+) -> Result<E2eRun, String> {
+    let mut child = Command::new(bin_dir.join("learner"))
+        .current_dir(root)
+        .args(["run", "--quiet", "--cycle-time-ms", &dt.to_string(), "--actors", &n.to_string()])
+        .args(["--total-physics-steps", &steps.to_string(), "--seed", "1", "--run-id", run_id])
+        .arg("--runs-dir")
+        .arg(runs_dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .map_err(|e| format!("cannot start the learner: {e}"))?;
+    let (status, peaks) = rss::wait_with_peaks(&mut child, std::time::Duration::from_millis(20))
+        .map_err(|e| format!("cannot wait for the learner: {e}"))?;
+    if !status.success() {
+        return Err(format!("learner run exited with {status}"));
+    }
+    let peak_of = |name: &str| peaks.values().filter(|p| p.name == name).map(|p| p.bytes).max();
+    let text = std::fs::read_to_string(runs_dir.join(run_id).join("metrics.csv"))
+        .map_err(|e| format!("cannot read metrics.csv: {e}"))?;
+    Ok(E2eRun { figures: e2e_figures(&text)?, learner_rss: peak_of("learner"), actor_rss: peak_of("actor") })
+}
+
+/// End to end: physics steps/s of real training runs, and their peak resident memory.
 fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
     let reps = if quick { 1 } else { 3 };
     let mut rows = Vec::new();
-    for (dt, steps) in [(16.0, if quick { 320_000 } else { 960_000 }), (2.0, if quick { 64_000 } else { 192_000 })] {
-        for n in [1usize, 2, 4] {
-            let mut sps = Vec::new();
-            let mut upd = Vec::new();
-            let mut phases: [Vec<f64>; 4] = Default::default();
-            let mut failed = 0;
-            for r in 0..reps {
-                let run_id = format!("bench-e2e-{}-{dt}-{n}-{r}", std::process::id());
-                let runs_dir = std::env::temp_dir().join(format!("dtppo-bench-{}", std::process::id()));
-                let out = Command::new(bin_dir.join("learner"))
-                    .current_dir(root)
-                    .args(["run", "--quiet", "--cycle-time-ms", &dt.to_string(), "--actors", &n.to_string()])
-                    .args(["--total-physics-steps", &steps.to_string(), "--seed", "1", "--run-id", &run_id])
-                    .arg("--runs-dir")
-                    .arg(&runs_dir)
-                    .stderr(Stdio::null())
-                    .output();
-                let dir = runs_dir.join(&run_id);
-                let measured = match out {
-                    Ok(o) if o.status.success() => std::fs::read_to_string(dir.join("metrics.csv"))
-                        .map_err(|e| format!("cannot read metrics.csv: {e}"))
-                        .and_then(|text| e2e_figures(&text)),
-                    Ok(o) => Err(format!("learner run exited with {}", o.status)),
-                    Err(e) => Err(format!("cannot start the learner: {e}")),
-                };
-                match measured {
-                    Ok(m) => {
-                        sps.push(m.steps_per_s);
-                        upd.push(m.update_s);
-                        for (k, v) in m.phases.into_iter().enumerate() {
-                            phases[k].push(v);
-                        }
+    for (dt, n, full_steps, quick_steps) in E2E_RUNS {
+        let steps = if quick { quick_steps } else { full_steps };
+        let mut sps = Vec::new();
+        let mut upd = Vec::new();
+        let mut phases: [Vec<f64>; 4] = Default::default();
+        let (mut learner_mb, mut actor_mb) = (Vec::new(), Vec::new());
+        let mut failed = 0;
+        for r in 0..reps {
+            let run_id = format!("bench-e2e-{}-{dt}-{n}-{r}", std::process::id());
+            let runs_dir = std::env::temp_dir().join(format!("dtppo-bench-{}", std::process::id()));
+            match e2e_run(bin_dir, root, (dt, n, steps), &runs_dir, &run_id) {
+                Ok(m) => {
+                    sps.push(m.figures.steps_per_s);
+                    upd.push(m.figures.update_s);
+                    for (k, v) in m.figures.phases.into_iter().enumerate() {
+                        phases[k].push(v);
                     }
-                    Err(e) => {
-                        eprintln!("bench: end to end δt {dt} ms, {n} actors, repetition {r}: {e}");
-                        failed += 1;
-                    }
+                    learner_mb.extend(m.learner_rss.map(|b| b as f64 / 1e6));
+                    actor_mb.extend(m.actor_rss.map(|b| b as f64 / 1e6));
                 }
-                let _ = std::fs::remove_dir_all(&dir);
+                Err(e) => {
+                    eprintln!("bench: end to end δt {dt} ms, {n} actors, repetition {r}: {e}");
+                    failed += 1;
+                }
             }
-            let [c, a, e, p] = &mut phases;
-            rows.push(json!({
-                "cycle_time_ms": dt, "actors": n, "physics_steps": steps,
-                "physics_steps_per_s": stats(&mut sps), "learner_update_s": stats(&mut upd), "failed_runs": failed,
-                "cycle_s": {"collect": stats(c), "assemble_values_gae": stats(a), "epochs": stats(e), "publish": stats(p)},
-            }));
+            let _ = std::fs::remove_dir_all(runs_dir.join(&run_id));
         }
+        let [c, a, e, p] = &mut phases;
+        rows.push(json!({
+            "cycle_time_ms": dt, "actors": n, "physics_steps": steps,
+            "physics_steps_per_s": stats(&mut sps), "learner_update_s": stats(&mut upd), "failed_runs": failed,
+            "cycle_s": {"collect": stats(c), "assemble_values_gae": stats(a), "epochs": stats(e), "publish": stats(p)},
+            "peak_rss_mb": {"learner": stats(&mut learner_mb), "largest_actor": stats(&mut actor_mb)},
+        }));
     }
     json!({"what": "learner run (learning included), physics steps / wall seconds of the run", "rows": rows})
 }
@@ -454,9 +494,10 @@ fn load_average() -> Option<f64> {
 /// from `results`.
 fn render(root: &Path, results: &Value) -> Result<(), String> {
     let comparisons = bench_report::committed_comparisons(root)?;
-    let md = bench_report::benchmarks_md(results, &comparisons);
+    let md = bench_report::benchmarks_md(root, results, &comparisons);
     let path = root.join("docs/benchmarks.md");
     write_bytes_atomic(&path, md.as_bytes()).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    bench_goals::render_plots(root, results)?;
     for (rel, block) in bench_report::spliced_blocks(results) {
         let path = root.join(rel);
         let doc = std::fs::read_to_string(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
