@@ -193,6 +193,18 @@ fn read_params(model: &ActorCritic, out: &mut Vec<f32>) {
     out.extend_from_slice(data.as_slice::<f32>().expect("parameters should be f32"));
 }
 
+/// Frees the autodiff roots that the Adam steps left behind. Every step returns the
+/// parameter as a new `require_grad` leaf, which burn registers in its autodiff graph; the
+/// graph sweeps its unreferenced roots only when some `backward()` runs, and the learner's
+/// gradients are computed by hand, so without this each step's root stayed (about 1.2 KB a
+/// step, 0.5 MB an update at b 2000: a 10 M-step run's learner grew past 300 MB). A backward
+/// through a one-element tensor of its own runs the sweep; no parameter, gradient or
+/// optimiser state is touched, so the bits are the same.
+fn release_spent_graph_roots(device: &Device) {
+    let t = Tensor::<1>::from_data(TensorData::new(vec![0f32], [1]), device).require_grad();
+    std::hint::black_box(t.sum().backward());
+}
+
 /// Replaces a parameter's value, keeping its id (and with it the optimiser state).
 fn set_param<const D: usize>(
     p: Param<Tensor<D>>,
@@ -358,6 +370,8 @@ impl Ppo {
                 break;
             }
         }
+
+        release_spent_graph_roots(&self.device);
 
         let steps = (self.cfg.epochs * m).max(1) as f32;
         // A finite loss can still end in non-finite parameters (an overflowing Adam step);

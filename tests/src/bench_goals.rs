@@ -12,7 +12,7 @@ use serde_json::Value;
 use crate::bench_compare::headlines;
 
 /// Peak resident memory goals, MB: (process, goal), at every end-to-end row.
-pub const MEMORY_GOALS_MB: [(&str, f64); 2] = [("learner", 400.0), ("largest_actor", 50.0)];
+pub const MEMORY_GOALS_MB: [(&str, f64); 2] = [("learner", 100.0), ("largest_actor", 50.0)];
 
 /// The end-to-end rows in results `r`.
 fn e2e_rows(r: &Value) -> &[Value] {
@@ -149,6 +149,17 @@ pub fn memory_section(r: &Value) -> String {
             "| {} | {} | {} | {} | {} |\n",
             row["cycle_time_ms"],
             row["actors"],
+            num(l, 1),
+            num(a, 1),
+            if ok { "yes" } else { "no" }
+        );
+    }
+    let full = &r["full_run"]["peak_rss_mb"];
+    if full.is_object() {
+        let (l, a) = (full["learner"].as_f64(), full["largest_actor"].as_f64());
+        let ok = matches!((l, a), (Some(l), Some(a)) if l <= goal("learner") && a <= goal("largest_actor"));
+        s += &format!(
+            "| 16.0, the full 10 M-step run | 2 | {} | {} | {} |\n",
             num(l, 1),
             num(a, 1),
             if ok { "yes" } else { "no" }
@@ -536,7 +547,7 @@ mod tests {
             "env": {"results": [{"task": "reacher", "dynamics": "geometry", "actions": "random", "steps_per_s": 401e3}]},
             "inference": {"ns_per_step": {"median": 1200.0}},
             "end_to_end": {"rows": [{"cycle_time_ms": 16.0, "actors": 2, "physics_steps_per_s": {"median": 299e3},
-                "peak_rss_mb": {"learner": {"median": 120.0}, "largest_actor": {"median": 51.0}}}]},
+                "peak_rss_mb": {"learner": {"median": 90.0}, "largest_actor": {"median": 51.0}}}]},
         });
         let g = goals_section(&r);
         assert!(g.contains("| Reacher physics, one core | 401000 steps/s | ≥ 400000 steps/s | yes |"), "{g}");
@@ -552,6 +563,6 @@ mod tests {
             "{g}"
         );
         let m = memory_section(&r);
-        assert!(m.contains("| 16.0 | 2 | 120.0 | 51.0 | no |"), "an actor over its 50 MB goal: {m}");
+        assert!(m.contains("| 16.0 | 2 | 90.0 | 51.0 | no |"), "an actor over its 50 MB goal: {m}");
     }
 }

@@ -435,34 +435,33 @@ fn bench_e2e(bin_dir: &Path, root: &Path, quick: bool) -> Value {
     json!({"what": "learner run (learning included), physics steps / wall seconds of the run", "rows": rows})
 }
 
+/// The full 10 M-step run: wall seconds, and the peak resident memory of the learner and of
+/// its largest actor over the whole run (where a leak would show).
 fn full_run(bin_dir: &Path, root: &Path) -> Value {
     let run_id = format!("bench-full-{}", std::process::id());
     let runs_dir = std::env::temp_dir().join(format!("dtppo-bench-{}", std::process::id()));
     let t = Instant::now();
-    let out = Command::new(bin_dir.join("learner"))
+    let child = Command::new(bin_dir.join("learner"))
         .current_dir(root)
-        .args([
-            "run",
-            "--quiet",
-            "--cycle-time-ms",
-            "16",
-            "--actors",
-            "2",
-            "--total-physics-steps",
-            "10000000",
-            "--seed",
-            "1",
-            "--run-id",
-            &run_id,
-        ])
+        .args(["run", "--quiet", "--cycle-time-ms", "16", "--actors", "2", "--total-physics-steps", "10000000"])
+        .args(["--seed", "1", "--run-id", &run_id])
         .arg("--runs-dir")
         .arg(&runs_dir)
+        .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .output();
+        .spawn();
+    let waited = child.and_then(|mut c| rss::wait_with_peaks(&mut c, std::time::Duration::from_millis(50)));
     let wall = t.elapsed().as_secs_f64();
-    let ok = out.map(|o| o.status.success()).unwrap_or(false);
     let _ = std::fs::remove_dir_all(runs_dir.join(&run_id));
-    json!({"what": "Reacher, δt = 16 ms, 2 actors, 10 M physics steps, learning included", "ok": ok, "wall_s": wall})
+    let (ok, peaks) = match waited {
+        Ok((status, peaks)) => (status.success(), peaks),
+        Err(_) => (false, Default::default()),
+    };
+    let peak_mb = |name: &str| peaks.values().filter(|p| p.name == name).map(|p| p.bytes as f64 / 1e6).reduce(f64::max);
+    json!({
+        "what": "Reacher, δt = 16 ms, 2 actors, 10 M physics steps, learning included", "ok": ok, "wall_s": wall,
+        "peak_rss_mb": {"learner": peak_mb("learner"), "largest_actor": peak_mb("actor")},
+    })
 }
 
 fn git(root: &Path, args: &[&str]) -> Option<String> {
