@@ -19,8 +19,8 @@ header() {
 profile() { # NAME DESCRIPTION COMMAND...
   local name=$1 what=$2; shift 2
   perf record -q -e cpu-clock -F 1999 -o "$tmp/$name.data" "$@" >/dev/null 2>&1
-  { header "$what: $*"; perf report -i "$tmp/$name.data" --no-children --sort symbol --stdio 2>/dev/null \
-      | grep -v '^#' | grep -v '^$' | head -40; } > "$tmp/$name.txt"
+  perf report -i "$tmp/$name.data" --no-children --sort symbol --stdio > "$tmp/$name.report" 2>/dev/null
+  { header "$what: $*"; awk '!/^#/ && NF { print; if (++n == 40) exit }' "$tmp/$name.report"; } > "$tmp/$name.txt"
   mv "$tmp/$name.txt" "$out/$name.txt"
   echo "wrote $out/$name.txt"
 }
