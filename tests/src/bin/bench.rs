@@ -474,14 +474,18 @@ fn git(root: &Path, args: &[&str]) -> Option<String> {
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
 }
 
-/// Whether tracked source files differ from the commit (results, docs and README aside,
-/// which the bench itself rewrites).
+/// Whether tracked source files differ from the commit, staged or not (results, docs and
+/// README aside, which the bench itself rewrites).
 fn git_dirty(root: &Path) -> Option<bool> {
-    let status = git(root, &["status", "--porcelain", "--untracked-files=no"])?;
-    Some(status.lines().any(|l| {
-        let path = l.get(3..).unwrap_or("");
+    git(root, &["diff", "--name-only", "HEAD"]).map(|names| dirty_in(&names))
+}
+
+/// Whether `names` (one path a line, as `git diff --name-only` prints them) holds a file other
+/// than those the bench rewrites.
+fn dirty_in(names: &str) -> bool {
+    names.lines().map(str::trim).filter(|p| !p.is_empty()).any(|path| {
         !(path == "bench/results.json" || path == "README.md" || path.starts_with("docs/"))
-    }))
+    })
 }
 
 /// The 1-minute load average (how busy the machine was).

@@ -22,3 +22,14 @@ fn merged_stages_replace_only_their_own_and_carry_where_they_were_measured() {
     assert!(merge_stages(&path, bad, &measured).expect_err("no object").contains("stage env"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn only_files_the_bench_does_not_rewrite_make_a_build_dirty() {
+    // Paths as `git diff --name-only HEAD` prints them (a porcelain status, read trimmed, once
+    // made "README.md" look like "EADME.md", and so every bench run dirty).
+    assert!(!dirty_in("README.md\nbench/results.json\ndocs/benchmarks.md\n"));
+    assert!(!dirty_in("docs/learner-profile.md"));
+    assert!(dirty_in("README.md\ncommon/src/kernel.rs\n"));
+    assert!(dirty_in("scripts/profile.sh"));
+    assert!(!dirty_in(""));
+}
