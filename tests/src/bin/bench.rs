@@ -483,9 +483,11 @@ fn git_dirty(root: &Path) -> Option<bool> {
 /// Whether `names` (one path a line, as `git diff --name-only` prints them) holds a file other
 /// than those the bench rewrites.
 fn dirty_in(names: &str) -> bool {
-    names.lines().map(str::trim).filter(|p| !p.is_empty()).any(|path| {
-        !(path == "bench/results.json" || path == "README.md" || path.starts_with("docs/"))
-    })
+    names
+        .lines()
+        .map(str::trim)
+        .filter(|p| !p.is_empty())
+        .any(|path| !(path == "bench/results.json" || path == "README.md" || path.starts_with("docs/")))
 }
 
 /// The 1-minute load average (how busy the machine was).
