@@ -97,7 +97,7 @@ mod tests {
     fn a_child_that_grows_is_seen_at_its_peak_and_so_is_its_own_child() {
         // A shell that starts a child holding ~64 MiB resident for a moment: the child's peak
         // is seen, and it is counted as the child's, not the shell's.
-        let script = "python3 -c 'import time; b = bytearray(64 << 20); b[::4096] = b\"x\" * len(b[::4096]); time.sleep(0.5)'; sleep 0.1";
+        let script = "python3 -c 'import time; b = bytearray(64 << 20); b[::4096] = b\"x\" * len(b[::4096]); time.sleep(2)'; sleep 0.1";
         let mut child = std::process::Command::new("sh").args(["-c", script]).spawn().expect("sh starts");
         let (status, peaks) = wait_with_peaks(&mut child, Duration::from_millis(10)).expect("waits");
         assert!(status.success());
