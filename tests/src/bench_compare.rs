@@ -30,7 +30,8 @@ pub struct Headline {
     pub better: Better,
 }
 
-fn median_of(v: &Value) -> Option<f64> {
+/// A `{median, …}` object's median, or the figure itself where it is a plain number.
+pub fn median_of(v: &Value) -> Option<f64> {
     v["median"].as_f64().or_else(|| v.as_f64())
 }
 

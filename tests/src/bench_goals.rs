@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use crate::bench_compare::headlines;
+use crate::bench_compare::{headlines, median_of as median};
 
 /// Peak resident memory goals, MB: (process, goal), at every end-to-end row.
 pub const MEMORY_GOALS_MB: [(&str, f64); 2] = [("learner", 100.0), ("largest_actor", 50.0)];
@@ -25,8 +25,32 @@ pub fn learner_rows<'a>(r: &'a Value, axis: &'a str) -> impl Iterator<Item = &'a
     r["learner"].as_array().into_iter().flatten().filter(move |x| x["axis"].as_str().unwrap_or("cycle_time") == axis)
 }
 
-fn median(v: &Value) -> Option<f64> {
-    v["median"].as_f64()
+/// The end-to-end row at (`dt`, `actors`), if measured.
+pub fn e2e_row(r: &Value, dt: f64, actors: u64) -> Option<&Value> {
+    r["end_to_end"]["rows"]
+        .as_array()?
+        .iter()
+        .find(|row| row["cycle_time_ms"].as_f64() == Some(dt) && row["actors"].as_u64() == Some(actors))
+}
+
+/// The learner row of the δt axis at batch size `b`, if measured.
+pub fn learner_row(r: &Value, b: u64) -> Option<&Value> {
+    learner_rows(r, "cycle_time").find(|row| row["batch_size"].as_u64() == Some(b))
+}
+
+/// The environment figure for `task` / `actions` under the default (geometry) dynamics, if
+/// measured.
+pub fn env_figure(r: &Value, task: &str, actions: &str) -> Option<f64> {
+    env_figure_of(r, task, "geometry", actions)
+}
+
+/// The environment figure for `task` / `dynamics` / `actions`, if measured (results from
+/// before the `dynamics` switch count as geometry).
+pub fn env_figure_of(r: &Value, task: &str, dynamics: &str, actions: &str) -> Option<f64> {
+    r["env"]["results"].as_array()?.iter().find(|x| {
+        x["task"] == task && x["actions"] == actions && x["dynamics"].as_str().unwrap_or("geometry") == dynamics
+    })?["steps_per_s"]
+        .as_f64()
 }
 
 fn num(x: Option<f64>, digits: usize) -> String {
@@ -66,12 +90,7 @@ pub fn scaling_section(r: &Value) -> String {
     }
     s += "\nEnd to end against the number of actors (2 cores):\n\n| δt (ms) | 1 actor | 2 actors | 4 actors |\n|---|---|---|---|\n";
     for dt in [16.0, 2.0] {
-        let at = |n: u64| {
-            e2e_rows(r)
-                .iter()
-                .find(|x| x["cycle_time_ms"].as_f64() == Some(dt) && x["actors"].as_u64() == Some(n))
-                .and_then(|x| median(&x["physics_steps_per_s"]))
-        };
+        let at = |n: u64| e2e_row(r, dt, n).and_then(|x| median(&x["physics_steps_per_s"]));
         s += &format!("| {dt} | {} | {} | {} |\n", num(at(1), 0), num(at(2), 0), num(at(4), 0));
     }
     s += "\nThe learner against minibatch size (`learner_bench`, b 4000, 10 epochs: the same samples in \
@@ -179,21 +198,9 @@ struct Goal {
 
 /// The goals of issue "Two cores, fully used" against results `r`.
 pub fn goals_section(r: &Value) -> String {
-    let e2e = |dt: f64| {
-        e2e_rows(r)
-            .iter()
-            .find(|x| x["cycle_time_ms"].as_f64() == Some(dt) && x["actors"].as_u64() == Some(2))
-            .and_then(|x| median(&x["physics_steps_per_s"]))
-    };
-    let learner = |b: u64| {
-        learner_rows(r, "cycle_time").find(|x| x["batch_size"].as_u64() == Some(b))?["sample_epochs_per_s"].as_f64()
-    };
-    let env = |task: &str| {
-        r["env"]["results"].as_array()?.iter().find(|x| {
-            x["task"] == task && x["actions"] == "random" && x["dynamics"].as_str().unwrap_or("geometry") == "geometry"
-        })?["steps_per_s"]
-            .as_f64()
-    };
+    let e2e = |dt: f64| e2e_row(r, dt, 2).and_then(|x| median(&x["physics_steps_per_s"]));
+    let learner = |b: u64| learner_row(r, b)?["sample_epochs_per_s"].as_f64();
+    let env = |task: &str| env_figure(r, task, "random");
     let full = r["full_run"]["wall_s"].as_f64().filter(|_| r["full_run"]["ok"].as_bool() == Some(true));
     let goals = [
         Goal {

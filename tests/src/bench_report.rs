@@ -9,6 +9,8 @@
 
 use serde_json::Value;
 
+use crate::bench_goals::{e2e_row, env_figure, env_figure_of, learner_row};
+
 /// First line of a generated block inside a hand-written document.
 pub const BEGIN: &str = "<!-- bench:begin: written by `make bench` from bench/results.json; do not edit -->";
 /// Last line of a generated block.
@@ -65,34 +67,6 @@ fn provenance(r: &Value) -> String {
         if r["quick"].as_bool() == Some(true) { "quick preset (`--quick`)" } else { "full preset" },
         r["load_average_start"].as_f64().map_or_else(|| "–".to_owned(), |x| format!("{x:.2}")),
     )
-}
-
-/// The end-to-end row at (`dt`, `actors`), if measured.
-fn e2e_row(r: &Value, dt: f64, actors: u64) -> Option<&Value> {
-    r["end_to_end"]["rows"]
-        .as_array()?
-        .iter()
-        .find(|row| row["cycle_time_ms"].as_f64() == Some(dt) && row["actors"].as_u64() == Some(actors))
-}
-
-/// The learner row of the δt axis at batch size `b`, if measured.
-fn learner_row(r: &Value, b: u64) -> Option<&Value> {
-    crate::bench_goals::learner_rows(r, "cycle_time").find(|row| row["batch_size"].as_u64() == Some(b))
-}
-
-/// The environment figure for `task` / `actions` under the default (geometry) dynamics, if
-/// measured.
-fn env_figure(r: &Value, task: &str, actions: &str) -> Option<f64> {
-    env_figure_of(r, task, "geometry", actions)
-}
-
-/// The environment figure for `task` / `dynamics` / `actions`, if measured (results from
-/// before the `dynamics` switch count as geometry).
-fn env_figure_of(r: &Value, task: &str, dynamics: &str, actions: &str) -> Option<f64> {
-    r["env"]["results"].as_array()?.iter().find(|x| {
-        x["task"] == task && x["actions"] == actions && x["dynamics"].as_str().unwrap_or("geometry") == dynamics
-    })?["steps_per_s"]
-        .as_f64()
 }
 
 /// The kernel stage (`kernel_bench`): the canonical order's cost against `gemm`.

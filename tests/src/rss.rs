@@ -36,6 +36,11 @@ pub fn parse_hwm(text: &str) -> Option<u64> {
     Some(kb * 1024)
 }
 
+/// The largest peak among the processes of `peaks` named `name`.
+pub fn largest(peaks: &BTreeMap<u32, Peak>, name: &str) -> Option<u64> {
+    peaks.values().filter(|p| p.name == name).map(|p| p.bytes).max()
+}
+
 /// `root` and every process descending from it now.
 fn tree(root: u32) -> Vec<(u32, String)> {
     let mut parent: BTreeMap<u32, (u32, String)> = BTreeMap::new();
@@ -91,6 +96,12 @@ mod tests {
         assert_eq!(parse_stat("garbage"), None);
         assert_eq!(parse_hwm("Name:\tx\nVmPeak:\t 900 kB\nVmHWM:\t    1536 kB\n"), Some(1536 * 1024));
         assert_eq!(parse_hwm("Name:\tx\n"), None);
+        let peaks = BTreeMap::from([
+            (1, Peak { name: "actor".into(), bytes: 5 }),
+            (2, Peak { name: "actor".into(), bytes: 9 }),
+            (3, Peak { name: "learner".into(), bytes: 7 }),
+        ]);
+        assert_eq!((largest(&peaks, "actor"), largest(&peaks, "sh")), (Some(9), None));
     }
 
     #[test]

@@ -41,6 +41,18 @@ fn an_actor_id_beyond_the_configs_actors_is_refused_before_any_port_opens() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Collects one share of b = 200 transitions with fresh [`actor_parts`]: the stepper after it,
+/// the share's header and the next transition index.
+fn one_share(r: &Resolved) -> (Repeated<Box<dyn crate::env::Env>>, RolloutHeader, u64) {
+    let (mut stepper, mut sampler) = actor_parts(r);
+    let mut slots = vec![std::mem::MaybeUninit::<Transition>::uninit(); 200];
+    let mut header = RolloutHeader::default();
+    let mut next = 0u64;
+    let stepping = Stepping { stepper: &mut stepper, sampler: &mut sampler, r, next_index: &mut next };
+    stepping.collect_share(&mut header, slots.iter_mut());
+    (stepper, header, next)
+}
+
 /// Under `protocol = "paper"` the share holds the first b transitions and the actor plays
 /// the running episode to its end: checked against an independent stepper driven by the
 /// same policy and noise for b + surplus agent steps.
@@ -50,12 +62,7 @@ fn paper_share_plays_its_last_episode_out_and_discards_the_surplus() {
     // δt = 16 ms: an episode is 1200 / 8 = 150 transitions, so b = 200 ends inside the
     // second episode, whose last 100 transitions are the surplus.
     assert_eq!((r.hp.batch_size, r.action_repeat, r.episode_physics_steps), (200, 8, 1200));
-    let (mut stepper, mut sampler) = actor_parts(&r);
-    let mut slots = vec![std::mem::MaybeUninit::<Transition>::uninit(); 200];
-    let mut header = RolloutHeader::default();
-    let mut next = 0u64;
-    let stepping = Stepping { stepper: &mut stepper, sampler: &mut sampler, r: &r, next_index: &mut next };
-    stepping.collect_share(&mut header, slots.iter_mut());
+    let (stepper, header, next) = one_share(&r);
     assert_eq!((header.discarded_transitions, header.discarded_physics_steps), (100, 800));
     assert_eq!((header.episodes, header.episode_length_sum), (2, 2400), "both episodes ended and count");
     assert_eq!(next, 200, "only kept transitions take indices");
@@ -77,12 +84,7 @@ fn paper_share_plays_its_last_episode_out_and_discards_the_surplus() {
 #[test]
 fn exact_batch_share_discards_nothing_and_continues_the_episode() {
     let r = resolved("exact-batch");
-    let (mut stepper, mut sampler) = actor_parts(&r);
-    let mut slots = vec![std::mem::MaybeUninit::<Transition>::uninit(); 200];
-    let mut header = RolloutHeader::default();
-    let mut next = 0u64;
-    let stepping = Stepping { stepper: &mut stepper, sampler: &mut sampler, r: &r, next_index: &mut next };
-    stepping.collect_share(&mut header, slots.iter_mut());
+    let (stepper, header, _) = one_share(&r);
     assert_eq!((header.discarded_transitions, header.discarded_physics_steps, header.episodes), (0, 0, 1));
     assert_eq!(&header.bootstrap_obs[..r.obs_dim], stepper.obs(), "the episode goes on from here");
     assert_ne!(stepper.obs()[6], 0.0, "mid-episode, the arm moves");

@@ -372,6 +372,34 @@ fn e2e_run(
     runs_dir: &Path,
     run_id: &str,
 ) -> Result<E2eRun, String> {
+    let w = watched_run(bin_dir, root, (dt, n, steps), runs_dir, run_id, std::time::Duration::from_millis(20))
+        .map_err(|e| format!("cannot run the learner: {e}"))?;
+    if !w.status.success() {
+        return Err(format!("learner run exited with {}", w.status));
+    }
+    let text = std::fs::read_to_string(runs_dir.join(run_id).join("metrics.csv"))
+        .map_err(|e| format!("cannot read metrics.csv: {e}"))?;
+    Ok(E2eRun { figures: e2e_figures(&text)?, learner_rss: w.learner_rss, actor_rss: w.actor_rss })
+}
+
+/// A `learner run` watched from outside: its exit status and the peak resident memory
+/// (bytes) of the learner and of its largest actor.
+struct Watched {
+    status: std::process::ExitStatus,
+    learner_rss: Option<u64>,
+    actor_rss: Option<u64>,
+}
+
+/// Runs `learner run` at δt `dt` with `n` actors for `steps` physics steps (seed 1, run id
+/// `run_id` under `runs_dir`), reading the process tree's memory every `every`.
+fn watched_run(
+    bin_dir: &Path,
+    root: &Path,
+    (dt, n, steps): (f64, usize, u64),
+    runs_dir: &Path,
+    run_id: &str,
+    every: std::time::Duration,
+) -> std::io::Result<Watched> {
     let mut child = Command::new(bin_dir.join("learner"))
         .current_dir(root)
         .args(["run", "--quiet", "--cycle-time-ms", &dt.to_string(), "--actors", &n.to_string()])
@@ -380,17 +408,9 @@ fn e2e_run(
         .arg(runs_dir)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .spawn()
-        .map_err(|e| format!("cannot start the learner: {e}"))?;
-    let (status, peaks) = rss::wait_with_peaks(&mut child, std::time::Duration::from_millis(20))
-        .map_err(|e| format!("cannot wait for the learner: {e}"))?;
-    if !status.success() {
-        return Err(format!("learner run exited with {status}"));
-    }
-    let peak_of = |name: &str| peaks.values().filter(|p| p.name == name).map(|p| p.bytes).max();
-    let text = std::fs::read_to_string(runs_dir.join(run_id).join("metrics.csv"))
-        .map_err(|e| format!("cannot read metrics.csv: {e}"))?;
-    Ok(E2eRun { figures: e2e_figures(&text)?, learner_rss: peak_of("learner"), actor_rss: peak_of("actor") })
+        .spawn()?;
+    let (status, peaks) = rss::wait_with_peaks(&mut child, every)?;
+    Ok(Watched { status, learner_rss: rss::largest(&peaks, "learner"), actor_rss: rss::largest(&peaks, "actor") })
 }
 
 /// End to end: physics steps/s of real training runs, and their peak resident memory.
@@ -441,26 +461,16 @@ fn full_run(bin_dir: &Path, root: &Path) -> Value {
     let run_id = format!("bench-full-{}", std::process::id());
     let runs_dir = std::env::temp_dir().join(format!("dtppo-bench-{}", std::process::id()));
     let t = Instant::now();
-    let child = Command::new(bin_dir.join("learner"))
-        .current_dir(root)
-        .args(["run", "--quiet", "--cycle-time-ms", "16", "--actors", "2", "--total-physics-steps", "10000000"])
-        .args(["--seed", "1", "--run-id", &run_id])
-        .arg("--runs-dir")
-        .arg(&runs_dir)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn();
-    let waited = child.and_then(|mut c| rss::wait_with_peaks(&mut c, std::time::Duration::from_millis(50)));
+    let every = std::time::Duration::from_millis(50);
+    let watched = watched_run(bin_dir, root, (16.0, 2, 10_000_000), &runs_dir, &run_id, every);
     let wall = t.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(runs_dir.join(&run_id));
-    let (ok, peaks) = match waited {
-        Ok((status, peaks)) => (status.success(), peaks),
-        Err(_) => (false, Default::default()),
-    };
-    let peak_mb = |name: &str| peaks.values().filter(|p| p.name == name).map(|p| p.bytes as f64 / 1e6).reduce(f64::max);
+    let ok = watched.as_ref().is_ok_and(|w| w.status.success());
+    let mb = |b: Option<u64>| b.map(|b| b as f64 / 1e6);
+    let (learner, actor) = watched.map_or((None, None), |w| (mb(w.learner_rss), mb(w.actor_rss)));
     json!({
         "what": "Reacher, δt = 16 ms, 2 actors, 10 M physics steps, learning included", "ok": ok, "wall_s": wall,
-        "peak_rss_mb": {"learner": peak_mb("learner"), "largest_actor": peak_mb("actor")},
+        "peak_rss_mb": {"learner": learner, "largest_actor": actor},
     })
 }
 
